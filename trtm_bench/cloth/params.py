@@ -1,0 +1,125 @@
+"""Physical parameters of the simulated cloth, in SI units."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+GRAVITY_M_S2 = 9.81
+AIR_DENSITY_KG_M3 = 1.204
+
+
+@dataclass(frozen=True)
+class ClothParams:
+    """Material, contact and environment parameters of one cloth, all in SI units.
+
+    The defaults are the registration to the paper's real 0.30 m template square (a VCD-style cotton
+    cloth about 5 mm thick): areal density of a light towel, stretch springs stiff enough that a
+    hanging cloth strains by under 2 %, and a bending rigidity that gives fold ridges of about
+    1-2 cm radius, the wrinkle size the paper tunes to (Sec. III-A).
+
+    Args:
+        areal_density: mass per unit area, kg/m^2 (total mass = density x rest area).
+        stretch_stiffness: structural spring stiffness, N/m (per unit strain of one grid edge).
+        shear_stiffness: diagonal spring stiffness, N/m.
+        bend_rigidity_warp: bending rigidity along grid rows (x), N*m.
+        bend_rigidity_weft: bending rigidity along grid columns (y), N*m.
+        damping: isotropic velocity damping, 1/s.
+        air_drag: drag coefficient C_d of the cloth surface moving along its normal (dimensionless);
+            the force per area is 0.5 * rho_air * C_d * |v_n| v_n.
+        thickness: cloth thickness, m; layers keep this distance and the mid-surface rests at
+            thickness / 2 above the table.
+        friction: Coulomb friction coefficient cloth-table.
+        self_friction: Coulomb friction coefficient cloth-cloth.
+        gravity: gravitational acceleration, m/s^2.
+        table_height: height of the table plane, m.
+    """
+
+    areal_density: float = 0.33
+    stretch_stiffness: float = 2.0e4
+    shear_stiffness: float = 2.0e2
+    bend_rigidity_warp: float = 4.0e-5
+    bend_rigidity_weft: float = 4.0e-5
+    damping: float = 0.2
+    air_drag: float = 1.0
+    thickness: float = 0.005
+    friction: float = 0.6
+    self_friction: float = 0.4
+    gravity: float = GRAVITY_M_S2
+    table_height: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or value != value:
+                raise ValueError(f"ClothParams.{f.name}: expected a finite number, got {value!r}")
+        positive = ("areal_density", "stretch_stiffness", "shear_stiffness", "thickness")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ClothParams.{name}: expected > 0, got {getattr(self, name)!r}")
+        non_negative = ("bend_rigidity_warp", "bend_rigidity_weft", "damping", "air_drag", "friction",
+                        "self_friction")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise ValueError(f"ClothParams.{name}: expected >= 0, got {getattr(self, name)!r}")
+
+    def replace(self, **changes: Any) -> "ClothParams":
+        """Return a copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], *, source: str = "<dict>") -> "ClothParams":
+        """Build from a mapping, rejecting unknown keys with the source named."""
+        if not isinstance(values, dict):
+            raise ValueError(f"{source}: expected a mapping of cloth parameters, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown cloth parameter(s) {unknown}; expected some of {sorted(known)}")
+        try:
+            return cls(**{k: float(v) for k, v in values.items()})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: {exc}") from exc
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ClothParams":
+        """Read a YAML file of parameters (a mapping, optionally under a `cloth:` key)."""
+        path = Path(path)
+        with path.open() as fh:
+            values = yaml.safe_load(fh) or {}
+        if isinstance(values, dict) and "cloth" in values:
+            values = values["cloth"]
+        return cls.from_dict(values, source=str(path))
+
+
+@dataclass(frozen=True)
+class StepParams:
+    """Time stepping of the solver.
+
+    Args:
+        frame_dt: duration of one frame (the rate at which trajectories are sampled), s.
+        substeps: solver substeps per frame (one constraint iteration each, XPBD small steps).
+        collision_margin: extra search distance for self-collision candidates beyond the
+            thickness, m; must exceed the distance a vertex moves in one frame.
+        self_collision: whether to resolve cloth-cloth contact.
+    """
+
+    frame_dt: float = 1.0 / 240.0
+    substeps: int = 4
+    collision_margin: float = 0.012
+    self_collision: bool = True
+
+    def __post_init__(self) -> None:
+        if not (self.frame_dt > 0):
+            raise ValueError(f"StepParams.frame_dt: expected > 0, got {self.frame_dt!r}")
+        if int(self.substeps) != self.substeps or self.substeps < 1:
+            raise ValueError(f"StepParams.substeps: expected an integer >= 1, got {self.substeps!r}")
+        if not (self.collision_margin >= 0):
+            raise ValueError(f"StepParams.collision_margin: expected >= 0, got {self.collision_margin!r}")
