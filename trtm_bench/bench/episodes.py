@@ -32,8 +32,8 @@ class Episode:
         tr = self.trajectory
         pos = tr.positions[0, 0]
         act = tr.active[0, 0]
-        tail = np.repeat(pos[-1:], tr.settle_frames, axis=0)
-        return np.concatenate([pos, tail]), np.concatenate([act, np.zeros(tr.settle_frames, bool)])
+        tail = np.repeat(pos[-1:], int(tr.settle_frames[0]), axis=0)
+        return np.concatenate([pos, tail]), np.concatenate([act, np.zeros(int(tr.settle_frames[0]), bool)])
 
 
 def drop_episode(template: ClothTemplate, height: float = 0.30, hold_s: float = 0.5,

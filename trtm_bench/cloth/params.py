@@ -44,7 +44,7 @@ class ClothParams:
     shear_stiffness: float = 2.0e2
     bend_rigidity_warp: float = 4.0e-5
     bend_rigidity_weft: float = 4.0e-5
-    damping: float = 0.2
+    damping: float = 1.0
     air_drag: float = 1.0
     thickness: float = 0.005
     friction: float = 0.6
@@ -106,14 +106,15 @@ class StepParams:
     Args:
         frame_dt: duration of one frame (the rate at which trajectories are sampled), s.
         substeps: solver substeps per frame (one constraint iteration each, XPBD small steps).
-        collision_margin: extra search distance for self-collision candidates beyond the
-            thickness, m; must exceed the distance a vertex moves in one frame.
+        collision_margin: the largest skin of the self-collision candidate list beyond the
+            thickness, m; the skin adapts to the fastest vertex (four frames of its motion) up
+            to this bound, which must exceed what two vertices approach each other in a frame.
         self_collision: whether to resolve cloth-cloth contact.
     """
 
     frame_dt: float = 1.0 / 240.0
     substeps: int = 4
-    collision_margin: float = 0.012
+    collision_margin: float = 0.02
     self_collision: bool = True
 
     def __post_init__(self) -> None:

@@ -1,0 +1,25 @@
+from __future__ import annotations
+
+import pytest
+
+from trtm_bench.cloth.params import ClothParams, StepParams
+
+
+def test_defaults_are_valid_and_round_trip(tmp_path):
+    p = ClothParams()
+    path = tmp_path / "cloth.yaml"
+    path.write_text("cloth:\n" + "".join(f"  {k}: {v}\n" for k, v in p.to_dict().items()))
+    assert ClothParams.load(path) == p
+
+
+def test_bad_values_name_the_field(tmp_path):
+    with pytest.raises(ValueError, match="thickness"):
+        ClothParams(thickness=-1)
+    with pytest.raises(ValueError, match="friction"):
+        ClothParams(friction=float("nan"))
+    with pytest.raises(ValueError, match="substeps"):
+        StepParams(substeps=0)
+    path = tmp_path / "bad.yaml"
+    path.write_text("stiffness: 3\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml.*unknown cloth parameter.*stiffness"):
+        ClothParams.load(path)

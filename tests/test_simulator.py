@@ -1,0 +1,169 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trtm_bench.bench.episodes import drop_episode, fold_episode
+from trtm_bench.cloth import actions
+from trtm_bench.cloth.health import count_crossings, edge_strain, min_separation
+from trtm_bench.cloth.params import ClothParams, StepParams
+from trtm_bench.cloth.simulator import ClothSimulator
+from trtm_bench.cloth.tiers import health_reasons, simulate_tier
+from trtm_bench.cloth.trajectory import GripperTrajectory
+
+
+def hold(sim, x, vertices, frames, settle=0):
+    """A programme holding `vertices` (one gripper each) where they are for `frames` frames."""
+    pos = np.stack([np.repeat(x[0, v][None], frames, 0) for v in vertices])[None]
+    return GripperTrajectory(pos, np.ones((1, len(vertices), frames), bool),
+                             np.array([[[v] for v in vertices]]), settle_frames=settle)
+
+
+def kinetic_energy(sim, v):
+    return 0.5 * float((sim.masses[:, None] * v**2).sum())
+
+
+def test_rest_state_is_exact(small_square):
+    sim = ClothSimulator(small_square)
+    x0 = sim.rest_state(1)
+    empty = GripperTrajectory(np.zeros((1, 0, 0, 3)), np.zeros((1, 0, 0), bool), np.zeros((1, 0, 1), np.int64),
+                              settle_frames=120)
+    r = sim.run(x0, empty)
+    assert r.ok.all()
+    assert np.abs(r.vertices - x0).max() < 1e-9
+    assert np.abs(r.velocities).max() < 1e-6
+
+
+def test_hanging_cloth_strain_stays_small(small_square):
+    sim = ClothSimulator(small_square)
+    x0 = sim.rest_state(1, height=0.4)
+    t = small_square
+    r = sim.run(x0, hold(sim, x0, [int(t.corners[2]), int(t.corners[3])], 240))
+    strain = edge_strain(r.vertices[0], t)
+    assert r.ok.all()
+    assert strain.max() < 0.03, strain.max()
+    # it really hangs: the free edge fell by about the cloth's side
+    assert x0[0, :, 2].mean() - r.vertices[0, :, 2].mean() > 0.3 * t.size_y
+
+
+def test_energy_decays_after_release(small_square):
+    sim = ClothSimulator(small_square, settle_dist=0)
+    ep = drop_episode(small_square, height=0.15, hold_s=0.1, settle_s=0.0)
+    energies = []
+    x, v = ep.initial_vertices[None], None
+    r = sim.run(x, ep.trajectory)
+    x, v = r.vertices, r.velocities
+    free = GripperTrajectory(np.zeros((1, 0, 0, 3)), np.zeros((1, 0, 0), bool), np.zeros((1, 0, 1), np.int64),
+                             settle_frames=24)
+    for _ in range(16):
+        r = sim.run(x, free, velocities=v)
+        x, v = r.vertices, r.velocities
+        energies.append(kinetic_energy(sim, v[0]))
+    peak = int(np.argmax(energies))
+    assert max(energies) > 1e-4
+    assert energies[-1] < 0.02 * max(energies)
+    assert energies[-1] <= energies[peak + 2] < energies[peak]
+
+
+def test_two_fold_keeps_layers_apart():
+    from trtm_bench.cloth.templates import square
+
+    t = square()
+    sim = ClothSimulator(t)
+    batch = simulate_tier(sim, "fold", [0])
+    x = batch.vertices[0]
+    assert min_separation(x, t, rings=2) >= sim.params.thickness / 2
+    assert x[:, 2].min() >= sim.params.table_height
+    assert count_crossings(x, t.faces) == 0
+    # it is folded: some vertex lies on top of another layer
+    assert x[:, 2].max() > 1.5 * sim.params.thickness
+
+
+def test_fold_episode_lands_corner_on_corner():
+    from trtm_bench.cloth.templates import square
+
+    t = square()
+    sim = ClothSimulator(t)
+    ep = fold_episode(t)
+    r = sim.run(ep.initial_vertices[None], ep.trajectory)
+    x = r.vertices[0]
+    assert np.linalg.norm(x[t.corners[0], :2] - ep.initial_vertices[t.corners[3], :2]) < 0.02
+    assert count_crossings(x, t.faces) == 0
+
+
+def test_same_seed_same_bytes_and_batch_equals_singles(small_square):
+    sim = ClothSimulator(small_square)
+    seeds = list(range(8))
+    a = simulate_tier(sim, "drop", seeds)
+    b = simulate_tier(sim, "drop", seeds)
+    assert a.vertices.tobytes() == b.vertices.tobytes()
+    singles = np.concatenate([simulate_tier(sim, "drop", [s]).vertices for s in seeds])
+    assert singles.tobytes() == a.vertices.tobytes()
+
+
+@pytest.mark.parametrize("params,step", [
+    (ClothParams(), StepParams(frame_dt=0.05, substeps=1)),
+    (ClothParams(stretch_stiffness=1e-3, shear_stiffness=1e12), StepParams()),
+])
+def test_forced_instability_is_caught(small_square, params, step):
+    sim = ClothSimulator(small_square, params, step)
+    ep = drop_episode(small_square, height=0.2, hold_s=0.1, settle_s=0.3)
+    n = int(round(0.4 / step.frame_dt))
+    pos = np.repeat(ep.initial_vertices[None, None, None, 12], n, axis=2)
+    traj = GripperTrajectory(pos, np.ones((1, 1, n), bool), np.array([[[12]]]), step.frame_dt, n)
+    r = sim.run(ep.initial_vertices[None], traj)
+    assert not r.ok.any()
+    assert health_reasons(r, small_square.faces, small_square)[0] in ("exploded", "non-finite")
+
+
+def test_non_finite_state_is_reported(small_square):
+    sim = ClothSimulator(small_square)
+    x = sim.rest_state(1, height=0.1)
+    v = np.zeros_like(x); v[0, 5, 2] = np.nan
+    r = sim.run(x, hold(sim, x, [0], 10), velocities=v)
+    assert r.status[0] == 1 and health_reasons(r, small_square.faces, small_square)[0] == "non-finite"
+
+
+def test_drag_moves_grasped_vertex_along_trajectory(small_square, rng):
+    t = small_square
+    sim = ClothSimulator(t)
+    x0 = sim.rest_state(1)
+    traj, params = actions.sample_drag(x0[0], t, rng)
+    grasp = traj.vertices[0, 0]
+    start = x0[0, grasp[0]]
+    # stop the programme while still held: the vertex is exactly at the gripper (offset 0)
+    k = traj.n_frames // 2
+    held = GripperTrajectory(traj.positions[:, :, :k], traj.active[:, :, :k], traj.vertices, settle_frames=0)
+    r = sim.run(x0, held)
+    offset = start - traj.positions[0, 0, 0]
+    assert np.allclose(r.vertices[0, grasp[0]], traj.positions[0, 0, k - 1] + offset, atol=1e-12)
+    full = sim.run(x0, traj)
+    assert full.ok.all()
+    moved = np.linalg.norm(full.vertices[0, grasp[0], :2] - start[:2])
+    assert moved > 0.5 * params["distance_m"] - 0.05
+
+
+def test_drop_lands_on_the_table(small_square, rng):
+    t = small_square
+    sim = ClothSimulator(t)
+    x0 = sim.rest_state(1)
+    traj, params = actions.sample_drop(x0[0], t, rng)
+    r = sim.run(x0, traj)
+    x = r.vertices[0]
+    assert r.ok.all()
+    floor = sim.params.table_height + sim.params.thickness / 2
+    assert x[:, 2].min() >= floor - 1e-9
+    assert x[:, 2].max() < 0.1
+    assert np.abs(x[:, :2]).max() < 0.5
+    assert health_reasons(r, t.faces, t) == [""]
+
+
+def test_crossing_counter_on_a_pierced_triangle():
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, -1], [0.2, 0.2, 1], [5, 5, 5.0]])
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    assert count_crossings(verts, faces, np.array([[3, 4]])) == 1
+    assert count_crossings(verts, faces, np.array([[3, 5]])) == 0
+    from trtm_bench.cloth.templates import square
+
+    t = square()
+    assert count_crossings(t.vertices_rest, t.faces) == 0

@@ -1,0 +1,537 @@
+"""Compiled CPU kernels of the batched cloth solver (numba, one cloth per thread).
+
+The solver is XPBD with small steps: each frame is split into `substeps`, each substep predicts
+positions, projects every constraint once (Gauss-Seidel in a fixed colour order) and derives
+velocities from the positions. The colour order (constraints that share no vertex are solved
+together) is the same one the torch path solves by grid slicing, so the two paths compute the same
+thing. See `simulator.py` for why XPBD.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Status codes per cloth.
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_EXPLODED = 2
+
+
+@njit(inline="always")
+def _project_distance(x, inv_w, i, j, rest, alpha_t):
+    dx0 = x[i, 0] - x[j, 0]
+    dx1 = x[i, 1] - x[j, 1]
+    dx2 = x[i, 2] - x[j, 2]
+    length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+    wsum = inv_w[i] + inv_w[j]
+    if length < 1e-12 or wsum == 0.0:
+        return
+    lam = -(length - rest) / (wsum + alpha_t)
+    s = lam / length
+    wi = inv_w[i] * s
+    wj = inv_w[j] * s
+    x[i, 0] += wi * dx0
+    x[i, 1] += wi * dx1
+    x[i, 2] += wi * dx2
+    x[j, 0] -= wj * dx0
+    x[j, 1] -= wj * dx1
+    x[j, 2] -= wj * dx2
+
+
+@njit(inline="always")
+def _project_bend(x, inv_w, a, b, c, alpha_t):
+    # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
+    denom = inv_w[a] + 4.0 * inv_w[b] + inv_w[c] + alpha_t
+    if denom == 0.0:
+        return
+    for k in range(3):
+        lam = -(x[a, k] - 2.0 * x[b, k] + x[c, k]) / denom
+        x[a, k] += inv_w[a] * lam
+        x[b, k] -= 2.0 * inv_w[b] * lam
+        x[c, k] += inv_w[c] * lam
+
+
+@njit(inline="always")
+def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Barycentric weights (u, v, w) of the point of triangle abc closest to p, and 1 if that
+    point lies inside the face (not on an edge or corner)."""
+    ab0 = b0 - a0; ab1 = b1 - a1; ab2 = b2 - a2
+    ac0 = c0 - a0; ac1 = c1 - a1; ac2 = c2 - a2
+    ap0 = p0 - a0; ap1 = p1 - a1; ap2 = p2 - a2
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0, 0
+    bp0 = p0 - b0; bp1 = p1 - b1; bp2 = p2 - b2
+    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0, 0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        return 1.0 - t, t, 0.0, 0
+    cp0 = p0 - c0; cp1 = p1 - c1; cp2 = p2 - c2
+    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0, 0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        return 1.0 - t, 0.0, t, 0
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - t, t, 0
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return 1.0 - v - w, v, w, 1
+
+
+@njit(inline="always")
+def _tri_normal(x, ia, ib, ic):
+    e10 = x[ib, 0] - x[ia, 0]; e11 = x[ib, 1] - x[ia, 1]; e12 = x[ib, 2] - x[ia, 2]
+    e20 = x[ic, 0] - x[ia, 0]; e21 = x[ic, 1] - x[ia, 1]; e22 = x[ic, 2] - x[ia, 2]
+    n0 = e11 * e22 - e12 * e21
+    n1 = e12 * e20 - e10 * e22
+    n2 = e10 * e21 - e11 * e20
+    ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    if ln < 1e-20:
+        return 0.0, 0.0, 0.0
+    return n0 / ln, n1 / ln, n2 / ln
+
+
+@njit(inline="always")
+def _cell_key(ix, iy, iz, mask):
+    h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)
+    return h & mask
+
+
+@njit
+def _build_candidates(x, faces, vert_tris, excluded, radius_vv, radius_vt, n_grid, cols,
+                      cand_v, cand_t, cand_side, stamp, bucket_start, bucket_items, cells):
+    """Vertex-triangle pairs closer than `radius_vt`, found through a spatial hash of vertices.
+
+    Returns the number of candidates written into cand_v / cand_t / cand_side (side: +1 if the
+    vertex lies on the normal side of the triangle, -1 otherwise)."""
+    n_v = x.shape[0]
+    cs = 2.0 * radius_vv
+    mask = bucket_start.shape[0] - 2
+    # Counting sort of vertices into hash buckets.
+    for k in range(bucket_start.shape[0]):
+        bucket_start[k] = 0
+    for i in range(n_v):
+        ix = int(math.floor(x[i, 0] / cs)); iy = int(math.floor(x[i, 1] / cs)); iz = int(math.floor(x[i, 2] / cs))
+        key = _cell_key(ix, iy, iz, mask)
+        cells[i] = key
+        bucket_start[key + 1] += 1
+    for k in range(1, bucket_start.shape[0]):
+        bucket_start[k] += bucket_start[k - 1]
+    fill = bucket_start.copy()
+    for i in range(n_v):
+        key = cells[i]
+        bucket_items[fill[key]] = i
+        fill[key] += 1
+    for t in range(stamp.shape[0]):
+        stamp[t] = -1
+    n_cand = 0
+    max_cand = cand_v.shape[0]
+    r2 = radius_vv * radius_vv
+    for i in range(n_v):
+        # The 2x2x2 block of cells of side 2r that contains the ball of radius r around x_i.
+        fx = x[i, 0] / cs; fy = x[i, 1] / cs; fz = x[i, 2] / cs
+        bx = int(math.floor(fx - 0.5)); by = int(math.floor(fy - 0.5)); bz = int(math.floor(fz - 0.5))
+        li = i // n_grid
+        ri = (i % n_grid) // cols
+        ci = i % cols
+        for ox in range(2):
+            for oy in range(2):
+                for oz in range(2):
+                    key = _cell_key(bx + ox, by + oy, bz + oz, mask)
+                    for q in range(bucket_start[key], bucket_start[key + 1]):
+                        j = bucket_items[q]
+                        if j == i:
+                            continue
+                        lj = j // n_grid
+                        if lj == li:
+                            # Every triangle of a ring-1 neighbour lies within ring 2: skip it whole.
+                            rj = (j % n_grid) // cols; cj = j % cols
+                            if abs(rj - ri) <= 1 and abs(cj - ci) <= 1:
+                                continue
+                        d0 = x[i, 0] - x[j, 0]; d1 = x[i, 1] - x[j, 1]; d2 = x[i, 2] - x[j, 2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 > r2:
+                            continue
+                        for s in range(vert_tris.shape[1]):
+                            t = vert_tris[j, s]
+                            if t < 0 or stamp[t] == i:
+                                continue
+                            stamp[t] = i
+                            ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+                            if ia == i or ib == i or ic == i:
+                                continue
+                            # Near neighbours on the same layer are held apart by the springs;
+                            # across a seam, the sewn partner's neighbourhood is too.
+                            near = 99
+                            for iv in (ia, ib, ic):
+                                dr = abs((iv % n_grid) // cols - ri)
+                                dc = abs(iv % cols - ci)
+                                cheb = dr if dr > dc else dc
+                                if iv // n_grid == li:
+                                    near = min(near, cheb - 1)
+                                elif excluded[i] and excluded[iv]:
+                                    near = min(near, cheb - 1)
+                            if near <= 0:
+                                continue
+                            u, v, w, inside = _closest_on_triangle(
+                                x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
+                                x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
+                            q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
+                            q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
+                            q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
+                            e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+                            if e0 * e0 + e1 * e1 + e2 * e2 > radius_vt * radius_vt:
+                                continue
+                            n0, n1, n2 = _tri_normal(x, ia, ib, ic)
+                            side = 1.0 if (e0 * n0 + e1 * n1 + e2 * n2) >= 0.0 else -1.0
+                            if n_cand < max_cand:
+                                cand_v[n_cand] = i
+                                cand_t[n_cand] = t
+                                cand_side[n_cand] = side
+                                n_cand += 1
+    return n_cand
+
+
+@njit(inline="always")
+def _resolve_contact(x, xprev, inv_w, faces, i, t, side, thickness, mu):
+    ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+    u, v, w, inside = _closest_on_triangle(
+        x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
+        x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
+    q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
+    q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
+    q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
+    e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+    if inside == 1:
+        # Face region: keep the vertex on the side it was on, one thickness away from the plane.
+        n0, n1, n2 = _tri_normal(x, ia, ib, ic)
+        n0 *= side; n1 *= side; n2 *= side
+        dist = e0 * n0 + e1 * n1 + e2 * n2
+    else:
+        dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if dist < 1e-12:
+            return
+        n0 = e0 / dist; n1 = e1 / dist; n2 = e2 / dist
+    pen = thickness - dist
+    if pen <= 0.0:
+        return
+    wi = inv_w[i]; wa = inv_w[ia] * u; wb = inv_w[ib] * v; wc = inv_w[ic] * w
+    denom = wi + wa * u + wb * v + wc * w
+    if denom == 0.0:
+        return
+    lam = pen / denom
+    # Relative tangential motion over this substep, for Coulomb friction.
+    r0 = (x[i, 0] - xprev[i, 0]) - (u * (x[ia, 0] - xprev[ia, 0]) + v * (x[ib, 0] - xprev[ib, 0]) + w * (x[ic, 0] - xprev[ic, 0]))
+    r1 = (x[i, 1] - xprev[i, 1]) - (u * (x[ia, 1] - xprev[ia, 1]) + v * (x[ib, 1] - xprev[ib, 1]) + w * (x[ic, 1] - xprev[ic, 1]))
+    r2 = (x[i, 2] - xprev[i, 2]) - (u * (x[ia, 2] - xprev[ia, 2]) + v * (x[ib, 2] - xprev[ib, 2]) + w * (x[ic, 2] - xprev[ic, 2]))
+    rn = r0 * n0 + r1 * n1 + r2 * n2
+    t0 = r0 - rn * n0; t1 = r1 - rn * n1; t2 = r2 - rn * n2
+    tl = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    f = 0.0
+    if tl > 1e-12:
+        f = 1.0 if tl < mu * pen else mu * pen / tl
+    fl = f / denom
+    d0 = lam * n0 - fl * t0; d1 = lam * n1 - fl * t1; d2 = lam * n2 - fl * t2
+    x[i, 0] += wi * d0; x[i, 1] += wi * d1; x[i, 2] += wi * d2
+    x[ia, 0] -= wa * d0; x[ia, 1] -= wa * d1; x[ia, 2] -= wa * d2
+    x[ib, 0] -= wb * d0; x[ib, 1] -= wb * d1; x[ib, 2] -= wb * d2
+    x[ic, 0] -= wc * d0; x[ic, 1] -= wc * d1; x[ic, 2] -= wc * d2
+
+
+@njit
+def _vertex_normals(x, normals, layers, rows, cols):
+    n_grid = rows * cols
+    for l in range(layers):
+        for r in range(rows):
+            r0 = max(r - 1, 0); r1 = min(r + 1, rows - 1)
+            for c in range(cols):
+                c0 = max(c - 1, 0); c1 = min(c + 1, cols - 1)
+                i = l * n_grid + r * cols + c
+                a = l * n_grid + r * cols + c1; b = l * n_grid + r * cols + c0
+                p = l * n_grid + r1 * cols + c; q = l * n_grid + r0 * cols + c
+                ux = x[a, 0] - x[b, 0]; uy = x[a, 1] - x[b, 1]; uz = x[a, 2] - x[b, 2]
+                vx = x[p, 0] - x[q, 0]; vy = x[p, 1] - x[q, 1]; vz = x[p, 2] - x[q, 2]
+                nx = uy * vz - uz * vy; ny = uz * vx - ux * vz; nz = ux * vy - uy * vx
+                ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+                if ln > 1e-20:
+                    normals[i, 0] = nx / ln; normals[i, 1] = ny / ln; normals[i, 2] = nz / ln
+                else:
+                    normals[i, 0] = 0.0; normals[i, 1] = 0.0; normals[i, 2] = 1.0
+
+
+@njit
+def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
+                       a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap):
+    n_grid = rows * cols
+    for l in range(layers):
+        base = l * n_grid
+        # Structural springs along rows, then along columns (two colours each).
+        for colour in range(2):
+            for r in range(rows):
+                for c in range(colour, cols - 1, 2):
+                    i = base + r * cols + c
+                    _project_distance(x, inv_w, i, i + 1, dx, a_stretch)
+        for colour in range(2):
+            for r in range(colour, rows - 1, 2):
+                for c in range(cols):
+                    i = base + r * cols + c
+                    _project_distance(x, inv_w, i, i + cols, dy, a_stretch)
+        # Shear springs, both diagonals (two colours each, by row parity).
+        for colour in range(2):
+            for r in range(colour, rows - 1, 2):
+                for c in range(cols - 1):
+                    i = base + r * cols + c
+                    _project_distance(x, inv_w, i, i + cols + 1, dd, a_shear)
+        for colour in range(2):
+            for r in range(colour, rows - 1, 2):
+                for c in range(cols - 1):
+                    i = base + r * cols + c
+                    _project_distance(x, inv_w, i + 1, i + cols, dd, a_shear)
+        # Bending stencils along rows and columns (three colours each).
+        for colour in range(3):
+            for r in range(rows):
+                for c in range(1 + colour, cols - 1, 3):
+                    i = base + r * cols + c
+                    _project_bend(x, inv_w, i - 1, i, i + 1, a_bend_w)
+        for colour in range(3):
+            for r in range(1 + colour, rows - 1, 3):
+                for c in range(cols):
+                    i = base + r * cols + c
+                    _project_bend(x, inv_w, i - cols, i, i + cols, a_bend_f)
+    for s in range(stitches.shape[0]):
+        _project_distance(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch)
+
+
+@njit(inline="always")
+def _long_range_attach(x, inv_w, rest, anchor, n_grid):
+    # Long-range attachments (Kim et al. 2012): no vertex of the held layer may be farther from
+    # the held vertex than along the flat cloth, which stops the stretch of a hanging cloth that a
+    # single Gauss-Seidel sweep cannot propagate through 20 springs.
+    layer = anchor // n_grid
+    for i in range(layer * n_grid, (layer + 1) * n_grid):
+        if inv_w[i] == 0.0:
+            continue
+        d0 = x[i, 0] - x[anchor, 0]; d1 = x[i, 1] - x[anchor, 1]; d2 = x[i, 2] - x[anchor, 2]
+        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        limit = math.sqrt((rest[i, 0] - rest[anchor, 0]) ** 2 + (rest[i, 1] - rest[anchor, 1]) ** 2)
+        if length > limit and length > 0.0:
+            s = (limit - length) / length
+            x[i, 0] += s * d0; x[i, 1] += s * d1; x[i, 2] += s * d2
+
+
+@njit(parallel=True, cache=True)
+def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
+              faces, vert_tris, stitches, seam_vertex,
+              grip_pos, grip_active, grip_verts, prog_len, settle_frames,
+              frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
+              damping, drag_factor, gravity, thickness, margin, friction, self_friction,
+              table_z, self_collision, settle_dist, settle_window, strain_limit,
+              out_frames, out_status, out_contacts):
+    """Simulate every cloth of the batch through its gripper programme, in place.
+
+    Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
+    grip_verts `[B, G, K]`; out_frames, out_status, out_contacts `[B]`.
+    """
+    n_batch = x_all.shape[0]
+    n_v = x_all.shape[1]
+    n_g = grip_pos.shape[1]
+    n_k = grip_verts.shape[2]
+    h = frame_dt / substeps
+    h2 = h * h
+    a_stretch = 1.0 / (k_stretch * h2)
+    a_shear = 1.0 / (k_shear * h2)
+    a_bend_w = 1.0 / (k_bend_w * h2) if k_bend_w > 0 else 1e30
+    a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
+    a_stitch = 1.0 / (k_stitch * h2)
+    dd = math.sqrt(dx * dx + dy * dy)
+    n_grid = rows * cols
+    floor_z = table_z + 0.5 * thickness
+    max_cand = 64 * n_v
+    n_buckets = 1
+    while n_buckets < 4 * n_v:
+        n_buckets *= 2
+    for b in prange(n_batch):
+        x = x_all[b]
+        vel = v_all[b]
+        xprev = np.empty_like(x)
+        x_check = x.copy()
+        inv_w = inv_mass.copy()
+        normals = np.zeros_like(x)
+        offsets = np.zeros((n_g, n_k, 3))
+        held = np.zeros(n_g, dtype=np.bool_)
+        cand_v = np.empty(max_cand, dtype=np.int64)
+        cand_t = np.empty(max_cand, dtype=np.int64)
+        cand_side = np.empty(max_cand)
+        stamp = np.empty(faces.shape[0], dtype=np.int64)
+        bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
+        bucket_items = np.empty(n_v, dtype=np.int64)
+        cells = np.empty(n_v, dtype=np.int64)
+        status = STATUS_OK
+        calm = 0
+        frame = 0
+        n_t = prog_len[b]
+        total = n_t + settle_frames[b]
+        contacts = 0
+        vmax_prev = 0.0
+        n_cand = 0
+        n_builds = 0
+        skin = 0.0
+        x_build = x.copy()
+        for i in range(n_v):
+            vmax_prev = max(vmax_prev, math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2))
+        while frame < total:
+            # Grasp and release at frame boundaries.
+            for g in range(n_g):
+                on = frame < n_t and grip_active[b, g, frame]
+                if on and not held[g]:
+                    for k in range(n_k):
+                        vi = grip_verts[b, g, k]
+                        if vi >= 0:
+                            for d in range(3):
+                                offsets[g, k, d] = x[vi, d] - grip_pos[b, g, frame, d]
+                            inv_w[vi] = 0.0
+                    held[g] = True
+                elif held[g] and not on:
+                    for k in range(n_k):
+                        vi = grip_verts[b, g, k]
+                        if vi >= 0:
+                            inv_w[vi] = inv_mass[vi]
+                    held[g] = False
+            _vertex_normals(x, normals, layers, rows, cols)
+            if self_collision:
+                # Verlet list: pairs within thickness + skin stay the only possible contacts until
+                # some vertex has moved skin / 2 since the list was built.
+                moved2 = 0.0
+                for i in range(n_v):
+                    m2 = (x[i, 0] - x_build[i, 0]) ** 2 + (x[i, 1] - x_build[i, 1]) ** 2 + (x[i, 2] - x_build[i, 2]) ** 2
+                    if m2 > moved2:
+                        moved2 = m2
+                step_reach = vmax_prev * frame_dt
+                if n_builds == 0 or math.sqrt(moved2) + step_reach > 0.5 * skin:
+                    skin = min(margin, max(1e-3, 3.0 * step_reach + 1e-3))
+                    radius_vt = thickness + skin
+                    radius_vv = radius_vt + 0.75 * max(dx, dy)
+                    n_cand = _build_candidates(x, faces, vert_tris, seam_vertex, radius_vv, radius_vt,
+                                               n_grid, cols, cand_v, cand_t, cand_side, stamp,
+                                               bucket_start, bucket_items, cells)
+                    x_build[:, :] = x
+                    n_builds += 1
+                    contacts = max(contacts, n_cand)
+            for s in range(substeps):
+                frac = (s + 1.0) / substeps
+                for i in range(n_v):
+                    for d in range(3):
+                        xprev[i, d] = x[i, d]
+                    if inv_w[i] > 0.0:
+                        vn = vel[i, 0] * normals[i, 0] + vel[i, 1] * normals[i, 1] + vel[i, 2] * normals[i, 2]
+                        # Quadratic drag on the normal velocity, capped so it never reverses it.
+                        cut = min(1.0, drag_factor * abs(vn) * h)
+                        keep = 1.0 - damping * h
+                        for d in range(3):
+                            vd = vel[i, d] - cut * vn * normals[i, d]
+                            if d == 2:
+                                vd -= gravity * h
+                            vel[i, d] = vd * keep
+                            x[i, d] += vel[i, d] * h
+                for g in range(n_g):
+                    if held[g]:
+                        for k in range(n_k):
+                            vi = grip_verts[b, g, k]
+                            if vi >= 0:
+                                f0 = frame - 1 if frame > 0 else 0
+                                for d in range(3):
+                                    p = (1.0 - frac) * grip_pos[b, g, f0, d] + frac * grip_pos[b, g, frame, d]
+                                    x[vi, d] = p + offsets[g, k, d]
+                _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
+                                   a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap)
+                for g in range(n_g):
+                    if held[g] and grip_verts[b, g, 0] >= 0:
+                        _long_range_attach(x, inv_w, rest, grip_verts[b, g, 0], n_grid)
+                for c in range(n_cand):
+                    _resolve_contact(x, xprev, inv_w, faces, cand_v[c], cand_t[c], cand_side[c],
+                                     thickness, self_friction)
+                # Table: push out of the plane, Coulomb friction on the tangential displacement.
+                for i in range(n_v):
+                    if x[i, 2] < floor_z and inv_w[i] > 0.0:
+                        pen = floor_z - x[i, 2]
+                        x[i, 2] = floor_z
+                        t0 = x[i, 0] - xprev[i, 0]; t1 = x[i, 1] - xprev[i, 1]
+                        tl = math.sqrt(t0 * t0 + t1 * t1)
+                        if tl > 0.0:
+                            f = 1.0 if tl < friction * pen else friction * pen / tl
+                            x[i, 0] -= f * t0; x[i, 1] -= f * t1
+                inv_h = 1.0 / h
+                for i in range(n_v):
+                    for d in range(3):
+                        vel[i, d] = (x[i, d] - xprev[i, d]) * inv_h
+            frame += 1
+            # Health and rest, once a frame.
+            vmax2 = 0.0
+            finite = True
+            for i in range(n_v):
+                for d in range(3):
+                    if not math.isfinite(x[i, d]) or not math.isfinite(vel[i, d]):
+                        finite = False
+                s2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
+                if s2 > vmax2:
+                    vmax2 = s2
+            vmax_prev = math.sqrt(vmax2)
+            for g in range(n_g):
+                if held[g] and frame < n_t:
+                    # A gripper can pull the cloth faster than it moved last frame.
+                    f1 = frame if frame < n_t else n_t - 1
+                    gs = 0.0
+                    for d in range(3):
+                        gs += (grip_pos[b, g, f1, d] - grip_pos[b, g, frame - 1, d]) ** 2
+                    vmax_prev = max(vmax_prev, 2.0 * math.sqrt(gs) / frame_dt)
+            if not finite:
+                status = STATUS_NONFINITE
+                break
+            strain = 0.0
+            for l in range(layers):
+                for r in range(rows):
+                    for c in range(cols - 1):
+                        i = l * n_grid + r * cols + c
+                        e = math.sqrt((x[i, 0] - x[i + 1, 0]) ** 2 + (x[i, 1] - x[i + 1, 1]) ** 2 + (x[i, 2] - x[i + 1, 2]) ** 2)
+                        strain = max(strain, abs(e / dx - 1.0))
+                for r in range(rows - 1):
+                    for c in range(cols):
+                        i = l * n_grid + r * cols + c
+                        j = i + cols
+                        e = math.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 + (x[i, 2] - x[j, 2]) ** 2)
+                        strain = max(strain, abs(e / dy - 1.0))
+            if strain > strain_limit:
+                status = STATUS_EXPLODED
+                break
+            if frame >= n_t and settle_dist > 0.0:
+                # At rest when no vertex has moved more than settle_dist over the last window.
+                calm += 1
+                if calm >= settle_window:
+                    moved2 = 0.0
+                    for i in range(n_v):
+                        m2 = (x[i, 0] - x_check[i, 0]) ** 2 + (x[i, 1] - x_check[i, 1]) ** 2 + (x[i, 2] - x_check[i, 2]) ** 2
+                        if m2 > moved2:
+                            moved2 = m2
+                    if moved2 < settle_dist * settle_dist:
+                        break
+                    calm = 0
+                    x_check[:, :] = x
+            elif frame == n_t - 1 or n_t == 0:
+                x_check[:, :] = x
+        out_frames[b] = frame
+        out_status[b] = status
+        out_contacts[b] = contacts

@@ -1,0 +1,162 @@
+"""The batched cloth simulator.
+
+Why XPBD with small steps: the cloth is a stiff mass-spring system (stretch springs of 1e4 N/m on
+74 mg vertices) that must run at a large frame step (240 Hz) with contact. Explicit integration
+would need ~1e-5 s steps; implicit Euler or projective dynamics need a linear solve per step and
+treat contact awkwardly. XPBD (Macklin et al. 2016, 2019) projects each constraint with a compliance
+alpha = 1/k, so stiffness is physical (SI) and independent of the iteration count, and with several
+substeps of one iteration each it converges like a much finer explicit scheme at the cost of one
+Gauss-Seidel sweep per substep. Contact (table, self-collision with thickness, grasps) is just more
+constraints in the same sweep, which is where a thickness-aware solver is cheap.
+
+Two paths compute the same solver: a compiled CPU kernel (numba, one cloth per thread; `_kernels`)
+and a torch path for CUDA (`torch_backend`) that solves each constraint colour by grid slicing.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from trtm_bench.cloth import _kernels
+from trtm_bench.cloth.params import AIR_DENSITY_KG_M3, ClothParams, StepParams
+from trtm_bench.cloth.templates import ClothTemplate
+from trtm_bench.cloth.trajectory import GripperTrajectory
+
+log = logging.getLogger(__name__)
+
+STATUS_NAMES = {_kernels.STATUS_OK: "ok", _kernels.STATUS_NONFINITE: "non-finite",
+                _kernels.STATUS_EXPLODED: "exploded"}
+
+
+@dataclass
+class SimResult:
+    """What a batch of episodes ended in.
+
+    Shapes: vertices, velocities `[B, V, 3]` (m, m/s); frames, status, max_contacts `[B]`.
+    """
+
+    vertices: np.ndarray
+    velocities: np.ndarray
+    frames: np.ndarray
+    status: np.ndarray
+    max_contacts: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        """`[B]` bool: the episode finished with finite, unexploded state."""
+        return self.status == _kernels.STATUS_OK
+
+
+def lumped_masses(template: ClothTemplate, params: ClothParams) -> np.ndarray:
+    """Vertex masses from the rest area each vertex stands for (corners 1/4, edges 1/2): `[V]` kg."""
+    dx, dy = template.spacing
+    wr = np.ones(template.rows); wr[[0, -1]] = 0.5
+    wc = np.ones(template.cols); wc[[0, -1]] = 0.5
+    area = (wr[:, None] * wc[None, :]).ravel() * dx * dy
+    return np.tile(area, template.layers) * params.areal_density
+
+
+def vertex_triangles(template: ClothTemplate) -> np.ndarray:
+    """Triangles incident to each vertex, -1 padded: `[V, 6]` int64."""
+    out = -np.ones((template.n_vertices, 6), dtype=np.int64)
+    fill = np.zeros(template.n_vertices, dtype=np.int64)
+    for t, tri in enumerate(template.faces):
+        for v in tri:
+            out[v, fill[v]] = t
+            fill[v] += 1
+    return out
+
+
+class ClothSimulator:
+    """Batched XPBD cloth simulator for one template.
+
+    Args:
+        template: the cloth's rest mesh.
+        params: material and environment (SI).
+        step: time stepping and contact settings.
+        device: "cpu" runs the compiled kernel; "cuda" (or any torch device) runs the torch path.
+        settle_dist: a cloth none of whose vertices moved more than this (m) over the last
+            `settle_window` frames after its programme ended stops early; 0 disables early stopping.
+        strain_limit: an edge stretched or compressed by more than this fraction marks the cloth
+            as exploded.
+    """
+
+    def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
+                 step: StepParams | None = None, device: str = "cpu", settle_dist: float = 0.001,
+                 settle_window: int = 24, strain_limit: float = 0.5) -> None:
+        self.template = template
+        self.params = params or ClothParams()
+        self.step = step or StepParams()
+        self.device = str(device)
+        self.settle_dist = float(settle_dist)
+        self.settle_window = int(settle_window)
+        self.strain_limit = float(strain_limit)
+        self.masses = lumped_masses(template, self.params)
+        self.inv_mass = 1.0 / self.masses
+        self.vert_tris = vertex_triangles(template)
+        seam = np.zeros(template.n_vertices, dtype=np.bool_)
+        seam[template.stitches.ravel()] = True
+        self.seam_vertex = seam
+
+    # --- derived stiffness --------------------------------------------------------------------
+    def spring_constants(self) -> dict[str, float]:
+        """Per-constraint stiffnesses (N/m) from the material parameters."""
+        p, t = self.params, self.template
+        dx, dy = t.spacing
+        return {
+            "stretch": p.stretch_stiffness,
+            "shear": p.shear_stiffness,
+            # A stencil x_a - 2 x_b + x_c ~ l^2 kappa over a strip of width w stores 1/2 k l^4 kappa^2;
+            # the continuum stores 1/2 B kappa^2 l w, so k = B w / l^3.
+            "bend_warp": p.bend_rigidity_warp * dy / dx**3,
+            "bend_weft": p.bend_rigidity_weft * dx / dy**3,
+            "stitch": p.stretch_stiffness,
+        }
+
+    def rest_state(self, batch_size: int, height: float | None = None) -> np.ndarray:
+        """Flat rest vertices lying on the table (or at `height`): `[B, V, 3]`."""
+        z = self.params.table_height + self.params.thickness / 2 if height is None else height
+        verts = self.template.vertices_rest + np.array([0.0, 0.0, z])
+        return np.repeat(verts[None], batch_size, axis=0)
+
+    def run(self, vertices: np.ndarray, trajectory: GripperTrajectory,
+            velocities: np.ndarray | None = None) -> SimResult:
+        """Simulate a batch of cloths through their gripper programmes.
+
+        Shapes: vertices `[B, V, 3]` -> SimResult with `[B, V, 3]` end states.
+        """
+        vertices = np.asarray(vertices, dtype=np.float64)
+        b = vertices.shape[0]
+        if vertices.shape[1:] != (self.template.n_vertices, 3):
+            raise ValueError(f"vertices: expected [B, {self.template.n_vertices}, 3], got {vertices.shape}")
+        if trajectory.batch_size != b:
+            raise ValueError(f"trajectory: batch {trajectory.batch_size} != vertices batch {b}")
+        if abs(trajectory.frame_dt - self.step.frame_dt) > 1e-12:
+            raise ValueError(f"trajectory.frame_dt {trajectory.frame_dt} != StepParams.frame_dt {self.step.frame_dt}")
+        if trajectory.vertices.size and trajectory.vertices.max() >= self.template.n_vertices:
+            raise ValueError("trajectory.vertices: index past the template's vertex count")
+        x = np.ascontiguousarray(vertices.copy())
+        v = np.zeros_like(x) if velocities is None else np.ascontiguousarray(np.asarray(velocities, np.float64).copy())
+        if self.device != "cpu":
+            from trtm_bench.cloth.torch_backend import run_torch
+            return run_torch(self, x, v, trajectory)
+        frames = np.zeros(b, dtype=np.int64)
+        status = np.zeros(b, dtype=np.int64)
+        contacts = np.zeros(b, dtype=np.int64)
+        p, t, s = self.params, self.template, self.step
+        k = self.spring_constants()
+        dx, dy = t.spacing
+        _kernels.run_batch(
+            x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
+            t.faces, self.vert_tris, t.stitches, self.seam_vertex,
+            trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
+            s.frame_dt, int(s.substeps), k["stretch"], k["shear"], k["bend_warp"], k["bend_weft"],
+            k["stitch"], t.layer_gap,
+            p.damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
+            p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
+            bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
+            frames, status, contacts)
+        return SimResult(x, v, frames, status, contacts)

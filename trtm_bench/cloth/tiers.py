@@ -1,0 +1,122 @@
+"""The paper's three tiers of crumpled configurations, simulated in batches with health checks."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from trtm_bench.cloth import actions
+from trtm_bench.cloth.health import count_crossings, edge_strain
+from trtm_bench.cloth.simulator import STATUS_NAMES, ClothSimulator, SimResult
+from trtm_bench.cloth.trajectory import GripperTrajectory
+
+log = logging.getLogger(__name__)
+
+TIERS = ("drag", "fold", "drop")
+
+
+def health_reasons(result: SimResult, faces: np.ndarray, template, table_height: float = 0.0,
+                   strain_bound: float = 0.25) -> list[str]:
+    """Why each cloth of a batch is broken ("" when sound): non-finite, exploded, strained,
+    below the table, or interpenetrating (any edge through a triangle)."""
+    out = []
+    strain = np.abs(edge_strain(result.vertices, template)).max(axis=-1)
+    for b in range(result.vertices.shape[0]):
+        x = result.vertices[b]
+        if result.status[b] != 0:
+            out.append(STATUS_NAMES[int(result.status[b])])
+        elif not np.isfinite(x).all():
+            out.append("non-finite")
+        elif strain[b] > strain_bound:
+            out.append(f"strain {strain[b]:.2f} > {strain_bound}")
+        elif x[:, 2].min() < table_height - 1e-4:
+            out.append(f"below table by {table_height - x[:, 2].min():.4f} m")
+        else:
+            n = count_crossings(x, faces)
+            out.append(f"{n} edge-triangle crossings" if n else "")
+    return out
+
+
+@dataclass
+class TierBatch:
+    """Sound end states of one tier for a list of seeds.
+
+    Shapes: vertices `[B, V, 3]` metres. `params[b]` lists the actions drawn for sample b;
+    `attempts[b]` counts how many draws it took (1 when the first was sound).
+    """
+
+    tier: str
+    seeds: list[int]
+    vertices: np.ndarray
+    params: list[list[dict[str, Any]]]
+    attempts: np.ndarray
+    rejected: list[tuple[int, int, str]] = field(default_factory=list)
+
+
+def _initial_state(sim: ClothSimulator, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """A flat cloth on the table, centred, turned by a uniform yaw."""
+    yaw = float(rng.uniform(0, 2 * np.pi))
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    x = sim.template.vertices_rest @ rot.T
+    x[:, 2] += sim.params.table_height + sim.params.thickness / 2
+    return x, yaw
+
+
+def _stages(tier: str) -> list[Callable]:
+    if tier == "drag":
+        return [lambda x, t, rng, p: actions.sample_drag(x, t, rng)]
+    if tier == "fold":
+        f = lambda x, t, rng, p: actions.sample_fold(x, t, rng, thickness=p.thickness)
+        return [f, f]
+    if tier == "drop":
+        return [lambda x, t, rng, p: actions.sample_drop(x, t, rng)]
+    raise ValueError(f"unknown tier {tier!r}; expected one of {TIERS}")
+
+
+def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts: int = 5) -> TierBatch:
+    """Simulate one tier for every seed, redrawing broken cloths with a new draw of the same seed.
+
+    Draw a of seed s uses `numpy.random.default_rng([s, a])`, so results depend only on the seed,
+    never on the batch they ran in. A seed still broken after `max_attempts` raises.
+    """
+    stages = _stages(tier)
+    n = len(seeds)
+    out_x = np.zeros((n, sim.template.n_vertices, 3))
+    out_params: list[list[dict[str, Any]]] = [[] for _ in range(n)]
+    attempts = np.zeros(n, dtype=np.int64)
+    rejected: list[tuple[int, int, str]] = []
+    todo = list(range(n))
+    while todo:
+        rngs = {i: np.random.default_rng([int(seeds[i]), int(attempts[i])]) for i in todo}
+        state, params = {}, {i: [] for i in todo}
+        for i in todo:
+            state[i], yaw = _initial_state(sim, rngs[i])
+            params[i].append({"action": "initial", "yaw_rad": yaw})
+        for stage in stages:
+            trajs = []
+            for i in todo:
+                traj, p = stage(state[i], sim.template, rngs[i], sim.params)
+                trajs.append(traj); params[i].append(p)
+            result = sim.run(np.stack([state[i] for i in todo]), GripperTrajectory.stack(trajs))
+            for k, i in enumerate(todo):
+                state[i] = result.vertices[k]
+        reasons = health_reasons(result, sim.template.faces, sim.template, sim.params.table_height)
+        again = []
+        for k, i in enumerate(todo):
+            attempts[i] += 1
+            if reasons[k]:
+                rejected.append((int(seeds[i]), int(attempts[i]) - 1, reasons[k]))
+                log.info("seed %d draw %d rejected: %s", seeds[i], attempts[i] - 1, reasons[k])
+                if attempts[i] >= max_attempts:
+                    raise RuntimeError(f"tier {tier} seed {seeds[i]}: no sound cloth in {max_attempts} draws "
+                                       f"(last: {reasons[k]})")
+                again.append(i)
+            else:
+                out_x[i] = state[i]
+                out_params[i] = params[i]
+        todo = again
+    return TierBatch(tier, list(map(int, seeds)), out_x, out_params, attempts, rejected)
