@@ -77,7 +77,9 @@ class ClothSimulator:
         template: the cloth's rest mesh.
         params: material and environment (SI).
         step: time stepping and contact settings.
-        device: "cpu" runs the compiled kernel; "cuda" (or any torch device) runs the torch path.
+        device: where to run: "cpu", "cuda", "cuda:1", ... (any torch device).
+        backend: "kernel" (the compiled CPU kernel), "torch" (the sliced torch path, any device), or
+            "auto": the kernel on the CPU, torch elsewhere.
         settle_dist: a cloth none of whose vertices moved more than this (m) over the last
             `settle_window` frames after its programme ended stops early; 0 disables early stopping.
         strain_limit: an edge stretched or compressed by more than this fraction marks the cloth
@@ -85,12 +87,17 @@ class ClothSimulator:
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
-                 step: StepParams | None = None, device: str = "cpu", settle_dist: float = 0.001,
+                 step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.001,
                  settle_window: int = 24, strain_limit: float = 0.5) -> None:
         self.template = template
         self.params = params or ClothParams()
         self.step = step or StepParams()
         self.device = str(device)
+        if backend not in ("auto", "kernel", "torch"):
+            raise ValueError(f"backend: expected 'auto', 'kernel' or 'torch', got {backend!r}")
+        if backend == "kernel" and self.device != "cpu":
+            raise ValueError(f"backend 'kernel' runs on the CPU only, got device {self.device!r}")
+        self.backend = ("kernel" if self.device == "cpu" else "torch") if backend == "auto" else backend
         self.settle_dist = float(settle_dist)
         self.settle_window = int(settle_window)
         self.strain_limit = float(strain_limit)
@@ -140,7 +147,7 @@ class ClothSimulator:
             raise ValueError("trajectory.vertices: index past the template's vertex count")
         x = np.ascontiguousarray(vertices.copy())
         v = np.zeros_like(x) if velocities is None else np.ascontiguousarray(np.asarray(velocities, np.float64).copy())
-        if self.device != "cpu":
+        if self.backend == "torch":
             from trtm_bench.cloth.torch_backend import run_torch
             return run_torch(self, x, v, trajectory)
         frames = np.zeros(b, dtype=np.int64)

@@ -1,0 +1,42 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from trtm_bench.bench.episodes import drop_episode
+from trtm_bench.cloth.health import count_crossings
+from trtm_bench.cloth.params import StepParams
+from trtm_bench.cloth.simulator import ClothSimulator
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_torch_path_matches_kernel_without_contact(small_square, device):
+    step = StepParams(self_collision=False)
+    ep = drop_episode(small_square, height=0.2, hold_s=0.2, settle_s=0.2)
+    kernel = ClothSimulator(small_square, step=step).run(ep.initial_vertices[None], ep.trajectory)
+    sliced = ClothSimulator(small_square, step=step, device=device, backend="torch").run(
+        ep.initial_vertices[None], ep.trajectory)
+    tol = 1e-9 if device == "cpu" else 1e-3  # float64 on the CPU, float32 on CUDA
+    assert np.abs(kernel.vertices - sliced.vertices).max() < tol
+    assert (kernel.frames == sliced.frames).all() and (kernel.status == sliced.status).all()
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_torch_path_agrees_with_kernel_in_contact(small_square, device):
+    ep = drop_episode(small_square, height=0.2, hold_s=0.2, settle_s=0.3)
+    kernel = ClothSimulator(small_square).run(ep.initial_vertices[None], ep.trajectory)
+    sliced = ClothSimulator(small_square, device=device, backend="torch").run(ep.initial_vertices[None], ep.trajectory)
+    # contacts are solved in another order (Jacobi vs Gauss-Seidel): same physics, not the same bits
+    assert np.abs(kernel.vertices - sliced.vertices).max() < 0.02
+    assert count_crossings(sliced.vertices[0], small_square.faces) == 0
+    assert sliced.ok.all()
+
+
+def test_kernel_refuses_a_gpu():
+    from trtm_bench.cloth.templates import square
+
+    with pytest.raises(ValueError, match="CPU only"):
+        ClothSimulator(square(), device="cuda", backend="kernel")
