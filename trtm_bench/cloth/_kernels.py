@@ -55,6 +55,28 @@ def _project_bend(x, inv_w, a, b, c, alpha_t):
 
 
 @njit(inline="always")
+def _project_min_distance(x, inv_w, i, j, dmin):
+    # Unilateral: two vertices two grid steps apart may not come closer than the cloth thickness,
+    # which is what stops the cloth folding over itself within one ring (too close for contacts).
+    dx0 = x[i, 0] - x[j, 0]
+    dx1 = x[i, 1] - x[j, 1]
+    dx2 = x[i, 2] - x[j, 2]
+    length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+    wsum = inv_w[i] + inv_w[j]
+    if length >= dmin or length < 1e-12 or wsum == 0.0:
+        return
+    s = (dmin - length) / (wsum * length)
+    wi = inv_w[i] * s
+    wj = inv_w[j] * s
+    x[i, 0] += wi * dx0
+    x[i, 1] += wi * dx1
+    x[i, 2] += wi * dx2
+    x[j, 0] -= wj * dx0
+    x[j, 1] -= wj * dx1
+    x[j, 2] -= wj * dx2
+
+
+@njit(inline="always")
 def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Barycentric weights (u, v, w) of the point of triangle abc closest to p, and 1 if that
     point lies inside the face (not on an edge or corner)."""
@@ -112,15 +134,68 @@ def _cell_key(ix, iy, iz, mask):
     return h & mask
 
 
-@njit
-def _build_candidates(x, faces, vert_tris, excluded, radius_vv, radius_vt, n_grid, cols,
-                      cand_v, cand_t, cand_side, stamp, bucket_start, bucket_items, cells):
-    """Vertex-triangle pairs closer than `radius_vt`, found through a spatial hash of vertices.
+@njit(inline="always")
+def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols, radius_vt,
+                      cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
+    """Test the triangles around vertex j against vertex i; append those within radius_vt."""
+    max_cand = cand_v.shape[0]
+    for s in range(vert_tris.shape[1]):
+        t = vert_tris[j, s]
+        if t < 0 or stamp[t] == i:
+            continue
+        stamp[t] = i
+        ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+        if ia == i or ib == i or ic == i:
+            continue
+        # A triangle inside the vertex's 1-ring on its layer is held in place by the springs (it lies
+        # ~0.7 edge or more from the vertex at rest); across a seam, the sewn partner's 1-ring likewise.
+        far = 0
+        for iv in (ia, ib, ic):
+            dr = abs((iv % n_grid) // cols - ri)
+            dc = abs(iv % cols - ci)
+            cheb = dr if dr > dc else dc
+            if iv // n_grid == li or (excluded[i] and excluded[iv]):
+                if cheb > 1:
+                    far = 1
+            else:
+                far = 1
+        if far == 0:
+            continue
+        u, v, w, inside = _closest_on_triangle(
+            x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
+            x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
+        q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
+        q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
+        q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
+        e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+        d2 = e0 * e0 + e1 * e1 + e2 * e2
+        if d2 > radius_vt * radius_vt:
+            continue
+        n0, n1, n2 = _tri_normal(x, ia, ib, ic)
+        if n_cand < max_cand:
+            cand_v[n_cand] = i
+            cand_t[n_cand] = t
+            cand_side[n_cand] = 1.0 if (e0 * n0 + e1 * n1 + e2 * n2) >= 0.0 else -1.0
+            cand_dist[n_cand] = math.sqrt(d2)
+            n_cand += 1
+    return n_cand
 
-    Returns the number of candidates written into cand_v / cand_t / cand_side (side: +1 if the
-    vertex lies on the normal side of the triangle, -1 otherwise)."""
+
+@njit
+def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, frame_dt, edge_max,
+                      n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
+                      bucket_items, cells):
+    """Vertex-triangle pairs closer than `radius_vt`.
+
+    A triangle near vertex i has a vertex within radius_vt + 0.75 edge of it (its nearest one).
+    Vertices two or more grid rings away (or on another layer) are found through a spatial hash of
+    that radius; the 16 ring-2 neighbours, which are always near, are visited by index with the
+    wider radius radius_vt + edge_max so that triangles reaching into the 1-ring are not missed.
+    Returns the number of candidates written (side: +1 if the vertex lies on the normal side).
+    """
     n_v = x.shape[0]
-    cs = 2.0 * radius_vv
+    radius_vv = radius_vt + 0.75 * edge_max
+    cs = radius_vv
     mask = bucket_start.shape[0] - 2
     # Counting sort of vertices into hash buckets.
     for k in range(bucket_start.shape[0]):
@@ -140,69 +215,46 @@ def _build_candidates(x, faces, vert_tris, excluded, radius_vv, radius_vt, n_gri
     for t in range(stamp.shape[0]):
         stamp[t] = -1
     n_cand = 0
-    max_cand = cand_v.shape[0]
     r2 = radius_vv * radius_vv
     for i in range(n_v):
-        # The 2x2x2 block of cells of side 2r that contains the ball of radius r around x_i.
-        fx = x[i, 0] / cs; fy = x[i, 1] / cs; fz = x[i, 2] / cs
-        bx = int(math.floor(fx - 0.5)); by = int(math.floor(fy - 0.5)); bz = int(math.floor(fz - 0.5))
         li = i // n_grid
         ri = (i % n_grid) // cols
         ci = i % cols
-        for ox in range(2):
-            for oy in range(2):
-                for oz in range(2):
+        # Ring 2 on the same layer, by index.
+        for dr in range(-2, 3):
+            for dc in range(-2, 3):
+                if max(abs(dr), abs(dc)) != 2:
+                    continue
+                r = ri + dr; c = ci + dc
+                if r < 0 or r >= rows or c < 0 or c >= cols:
+                    continue
+                j = li * n_grid + r * cols + c
+                d0 = x[i, 0] - x[j, 0]; d1 = x[i, 1] - x[j, 1]; d2 = x[i, 2] - x[j, 2]
+                # Neighbours two rings apart approach only as fast as the cloth folds between them:
+                # their skin follows their relative speed, not the fastest vertex's.
+                rv = math.sqrt((vel[i, 0] - vel[j, 0]) ** 2 + (vel[i, 1] - vel[j, 1]) ** 2 + (vel[i, 2] - vel[j, 2]) ** 2)
+                r_pair = min(radius_vt, thickness + 1e-3 + 8.0 * rv * frame_dt)
+                if d0 * d0 + d1 * d1 + d2 * d2 <= (r_pair + edge_max) ** 2:
+                    n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols,
+                                               r_pair, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
+        # Everything else, through the hash: the 3x3x3 block of cells of side r around x_i.
+        bx = int(math.floor(x[i, 0] / cs)) - 1; by = int(math.floor(x[i, 1] / cs)) - 1
+        bz = int(math.floor(x[i, 2] / cs)) - 1
+        for ox in range(3):
+            for oy in range(3):
+                for oz in range(3):
                     key = _cell_key(bx + ox, by + oy, bz + oz, mask)
                     for q in range(bucket_start[key], bucket_start[key + 1]):
                         j = bucket_items[q]
-                        if j == i:
-                            continue
-                        lj = j // n_grid
-                        if lj == li:
-                            # Every triangle of a ring-1 neighbour lies within ring 2: skip it whole.
+                        if j // n_grid == li:
                             rj = (j % n_grid) // cols; cj = j % cols
-                            if abs(rj - ri) <= 1 and abs(cj - ci) <= 1:
+                            if abs(rj - ri) <= 2 and abs(cj - ci) <= 2:
                                 continue
                         d0 = x[i, 0] - x[j, 0]; d1 = x[i, 1] - x[j, 1]; d2 = x[i, 2] - x[j, 2]
                         if d0 * d0 + d1 * d1 + d2 * d2 > r2:
                             continue
-                        for s in range(vert_tris.shape[1]):
-                            t = vert_tris[j, s]
-                            if t < 0 or stamp[t] == i:
-                                continue
-                            stamp[t] = i
-                            ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
-                            if ia == i or ib == i or ic == i:
-                                continue
-                            # Near neighbours on the same layer are held apart by the springs;
-                            # across a seam, the sewn partner's neighbourhood is too.
-                            near = 99
-                            for iv in (ia, ib, ic):
-                                dr = abs((iv % n_grid) // cols - ri)
-                                dc = abs(iv % cols - ci)
-                                cheb = dr if dr > dc else dc
-                                if iv // n_grid == li:
-                                    near = min(near, cheb - 1)
-                                elif excluded[i] and excluded[iv]:
-                                    near = min(near, cheb - 1)
-                            if near <= 0:
-                                continue
-                            u, v, w, inside = _closest_on_triangle(
-                                x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
-                                x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
-                            q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
-                            q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
-                            q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
-                            e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
-                            if e0 * e0 + e1 * e1 + e2 * e2 > radius_vt * radius_vt:
-                                continue
-                            n0, n1, n2 = _tri_normal(x, ia, ib, ic)
-                            side = 1.0 if (e0 * n0 + e1 * n1 + e2 * n2) >= 0.0 else -1.0
-                            if n_cand < max_cand:
-                                cand_v[n_cand] = i
-                                cand_t[n_cand] = t
-                                cand_side[n_cand] = side
-                                n_cand += 1
+                        n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols,
+                                                   radius_vt, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
     return n_cand
 
 
@@ -275,7 +327,7 @@ def _vertex_normals(x, normals, layers, rows, cols):
 
 @njit
 def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                       a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap):
+                       a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
     n_grid = rows * cols
     for l in range(layers):
         base = l * n_grid
@@ -312,6 +364,18 @@ def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
                 for c in range(cols):
                     i = base + r * cols + c
                     _project_bend(x, inv_w, i - cols, i, i + cols, a_bend_f)
+        # Skip-one pairs keep a thickness apart (four colours each: pairs c, c+2 with c mod 4 fixed).
+        if fold_gap > 0.0:
+            for colour in range(4):
+                for r in range(rows):
+                    for c in range(colour, cols - 2, 4):
+                        i = base + r * cols + c
+                        _project_min_distance(x, inv_w, i, i + 2, fold_gap)
+            for colour in range(4):
+                for r in range(colour, rows - 2, 4):
+                    for c in range(cols):
+                        i = base + r * cols + c
+                        _project_min_distance(x, inv_w, i, i + 2 * cols, fold_gap)
     for s in range(stitches.shape[0]):
         _project_distance(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch)
 
@@ -358,6 +422,9 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
     a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
     a_stitch = 1.0 / (k_stitch * h2)
     dd = math.sqrt(dx * dx + dy * dy)
+    # Longest triangle side to allow for when looking for triangles through a ring-2 vertex:
+    # the rest diagonal plus the few percent a cloth stretches.
+    edge_max = 1.1 * dd
     n_grid = rows * cols
     floor_z = table_z + 0.5 * thickness
     max_cand = 64 * n_v
@@ -376,6 +443,8 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         cand_v = np.empty(max_cand, dtype=np.int64)
         cand_t = np.empty(max_cand, dtype=np.int64)
         cand_side = np.empty(max_cand)
+        cand_dist = np.empty(max_cand)
+        since_build = 0.0
         stamp = np.empty(faces.shape[0], dtype=np.int64)
         bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
         bucket_items = np.empty(n_v, dtype=np.int64)
@@ -422,12 +491,12 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                         moved2 = m2
                 step_reach = vmax_prev * frame_dt
                 if n_builds == 0 or math.sqrt(moved2) + step_reach > 0.5 * skin:
-                    skin = min(margin, max(1e-3, 3.0 * step_reach + 1e-3))
+                    skin = min(margin, max(1e-3, 6.0 * step_reach + 3e-3))
                     radius_vt = thickness + skin
-                    radius_vv = radius_vt + 0.75 * max(dx, dy)
-                    n_cand = _build_candidates(x, faces, vert_tris, seam_vertex, radius_vv, radius_vt,
-                                               n_grid, cols, cand_v, cand_t, cand_side, stamp,
-                                               bucket_start, bucket_items, cells)
+                    n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
+                                               frame_dt, edge_max, n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist,
+                                               stamp, bucket_start, bucket_items, cells)
+                    since_build = 0.0
                     x_build[:, :] = x
                     n_builds += 1
                     contacts = max(contacts, n_cand)
@@ -457,11 +526,17 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                                     p = (1.0 - frac) * grip_pos[b, g, f0, d] + frac * grip_pos[b, g, frame, d]
                                     x[vi, d] = p + offsets[g, k, d]
                 _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                                   a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap)
+                                   a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
                 for g in range(n_g):
                     if held[g] and grip_verts[b, g, 0] >= 0:
                         _long_range_attach(x, inv_w, rest, grip_verts[b, g, 0], n_grid)
+                # A pair that started farther than thickness + twice the fastest motion since cannot
+                # touch yet: skip it without the closest-point test.
+                since_build += vmax_prev * h
+                reach2 = thickness + 2.0 * since_build + 5e-4
                 for c in range(n_cand):
+                    if cand_dist[c] > reach2:
+                        continue
                     _resolve_contact(x, xprev, inv_w, faces, cand_v[c], cand_t[c], cand_side[c],
                                      thickness, self_friction)
                 # Table: push out of the plane, Coulomb friction on the tangential displacement.

@@ -113,8 +113,8 @@ class StepParams:
     """
 
     frame_dt: float = 1.0 / 240.0
-    substeps: int = 4
-    collision_margin: float = 0.02
+    substeps: int = 8
+    collision_margin: float = 0.012
     self_collision: bool = True
 
     def __post_init__(self) -> None:

@@ -87,7 +87,7 @@ class ClothSimulator:
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
-                 step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.001,
+                 step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.002,
                  settle_window: int = 24, strain_limit: float = 0.5) -> None:
         self.template = template
         self.params = params or ClothParams()

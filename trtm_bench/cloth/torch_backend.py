@@ -35,7 +35,17 @@ def _bend(a, b, c, wa, wb, wc, alpha):
     c.add_(wc * lam)
 
 
-def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f):
+def _min_distance(a, b, wa, wb, dmin):
+    d = a - b
+    length = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+    wsum = wa + wb
+    ok = (length < dmin) & (length > 1e-12) & (wsum > 0)
+    s = torch.where(ok, (dmin - length) / (wsum * length).clamp_min(1e-30), torch.zeros_like(length))
+    a.add_(wa * s * d)
+    b.sub_(wb * s * d)
+
+
+def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap=0.0):
     """One Gauss-Seidel sweep over every spring colour, in the kernel's order, in place.
 
     Shapes: x `[B, L, R, C, 3]`, w `[B, L, R, C, 1]` inverse masses.
@@ -60,6 +70,13 @@ def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f):
     for colour in range(3):
         s0, s1, s2 = slice(colour, R - 2, 3), slice(colour + 1, R - 1, 3), slice(colour + 2, R, 3)
         _bend(x[:, :, s0], x[:, :, s1], x[:, :, s2], w[:, :, s0], w[:, :, s1], w[:, :, s2], a_bend_f)
+    if fold_gap > 0:
+        for colour in range(4):
+            s0, s2 = slice(colour, C - 2, 4), slice(colour + 2, C, 4)
+            _min_distance(x[:, :, :, s0], x[:, :, :, s2], w[:, :, :, s0], w[:, :, :, s2], fold_gap)
+        for colour in range(4):
+            s0, s2 = slice(colour, R - 2, 4), slice(colour + 2, R, 4)
+            _min_distance(x[:, :, s0], x[:, :, s2], w[:, :, s0], w[:, :, s2], fold_gap)
 
 
 def _closest_on_triangles(p, a, b, c):
@@ -106,8 +123,8 @@ def _normals(a, b, c):
 
 
 def exclusion_mask(sim) -> np.ndarray:
-    """`[V, F]` bool: vertex-triangle pairs never tested (the triangle touches the vertex's 1-ring on
-    its layer, or both sit on a seam next to each other), the kernel's rule."""
+    """`[V, F]` bool: vertex-triangle pairs never tested (the triangle contains the vertex or lies
+    inside its 1-ring on its layer or across a seam), the kernel's rule."""
     t = sim.template
     coords = t.grid_coords
     fc = coords[t.faces]  # [F, 3, 3]
@@ -116,8 +133,9 @@ def exclusion_mask(sim) -> np.ndarray:
     same = fc[None, :, :, 0] == li
     seam = sim.seam_vertex
     both_seam = seam[:, None, None] & seam[t.faces][None]
-    near = (same & (cheb <= 1)) | (~same & both_seam & (cheb <= 0))
-    return near.any(-1)
+    inner = (same | both_seam) & (cheb <= 1)
+    contains = (t.faces[None, :, :] == np.arange(t.n_vertices)[:, None, None]).any(-1)
+    return inner.all(-1) | contains
 
 
 def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
@@ -226,7 +244,7 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
                         x[bidx, vi] = torch.where(mm[:, None], tgt[:, g, kk], x[bidx, vi])
             xg = x.view(B, L, R, C, 3)
             wg = w.view(B, L, R, C, 1)
-            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f)
+            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, p.thickness)
             if stitches.shape[0]:
                 i0, i1 = stitches[:, 0], stitches[:, 1]
                 a, b = x[:, i0], x[:, i1]
