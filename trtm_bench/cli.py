@@ -33,10 +33,45 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _job(text: str) -> tuple[int, int]:
+    try:
+        i, k = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected I/K (e.g. 0/4), got {text!r}") from None
+    if not 0 <= i < k:
+        raise argparse.ArgumentTypeError(f"expected 0 <= I < K, got {text!r}")
+    return i, k
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.params import ClothParams
+    from trtm_bench.data.generate import generate_tier
+
+    params = ClothParams.load(args.cloth_params) if args.cloth_params else ClothParams()
+    manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
+                             batch=args.batch, template=args.template, params=params, job=args.shard,
+                             device=args.device)
+    print(f"{args.out}: {manifest['samples']} samples in {len(manifest['shards'])} shards")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    gen = sub.add_parser("generate", help="simulate one tier of crumpled cloths into checksummed shards")
+    gen.add_argument("--tier", required=True, choices=("drag", "fold", "drop"))
+    gen.add_argument("--count", type=int, required=True)
+    gen.add_argument("--out", required=True)
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--shard", type=_job, default=(0, 1), help="I/K: make only shards with index %% K == I")
+    gen.add_argument("--shard-size", type=int, default=64)
+    gen.add_argument("--batch", type=int, default=32, help="cloths simulated together")
+    gen.add_argument("--template", default="template_square")
+    gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
+    gen.add_argument("--device", default="cpu")
+    gen.set_defaults(func=cmd_generate)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)

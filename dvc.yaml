@@ -1,0 +1,17 @@
+stages:
+  generate:
+    foreach: [drag, fold, drop]
+    do:
+      cmd: python stages/generate.py --tier ${item}
+      deps:
+        - stages/generate.py
+        - trtm_bench/cloth
+        - trtm_bench/data
+      params:
+        - base
+        - profiles
+        - generate
+      outs:
+        # persist: a killed run keeps its finished shards and a rerun makes only the missing ones
+        - data/synthetic/${item}:
+            persist: true

@@ -1,0 +1,20 @@
+from __future__ import annotations
+
+import pytest
+
+from trtm_bench.cli import main
+
+
+def test_generate_command(tmp_path, capsys):
+    out = tmp_path / "drop"
+    assert main(["generate", "--tier", "drop", "--count", "2", "--out", str(out), "--shard-size", "2",
+                 "--template", "smaller_square"]) == 0
+    assert "2 samples in 1 shards" in capsys.readouterr().out
+    assert (out / "manifest.json").exists()
+
+
+def test_bad_arguments_are_refused(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["generate", "--tier", "drop", "--count", "2", "--out", str(tmp_path), "--shard", "3/2"])
+    with pytest.raises(SystemExit):
+        main(["bench", "sim", "--batch", "0"])

@@ -1,0 +1,65 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from trtm_bench.data import schema
+from trtm_bench.data.generate import generate_tier
+from trtm_bench.data.shards import DataError, read_shard, shard_name
+
+
+def _small(tmp_path, **kw):
+    args = dict(count=5, seed=3, shard_size=2, batch=2, template="smaller_square", progress=False)
+    args.update(kw)
+    return generate_tier("drag", out=tmp_path, **args)
+
+
+def test_generate_writes_verified_shards_and_manifest(tmp_path):
+    manifest = _small(tmp_path)
+    assert manifest["samples"] == 5 and len(manifest["shards"]) == 3
+    on_disk = json.loads((tmp_path / "manifest.json").read_text())
+    assert on_disk == manifest
+    arrays = read_shard(tmp_path / shard_name(0))
+    assert arrays[schema.VERTICES].shape == (2, 441, 3)
+    assert json.loads(str(arrays[schema.ACTIONS][0]))[1]["action"] == "drag"
+    assert arrays[schema.SAMPLE_INDEX].tolist() == [0, 1]
+
+
+def test_same_params_same_bytes_whatever_the_job_layout(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _small(a)
+    _small(b, job=(1, 2), batch=1)
+    _small(b, job=(0, 2), batch=1)
+    for s in range(3):
+        assert (a / shard_name(s)).read_bytes() == (b / shard_name(s)).read_bytes()
+
+
+def test_resume_skips_verified_and_redoes_damaged_shards(tmp_path):
+    _small(tmp_path)
+    before = {s: (tmp_path / shard_name(s)).stat().st_mtime_ns for s in range(3)}
+    # damage shard 1, remove shard 2 (a killed run): a rerun makes exactly those
+    path1 = tmp_path / shard_name(1)
+    path1.write_bytes(path1.read_bytes()[:-10])
+    (tmp_path / shard_name(2)).unlink()
+    with pytest.raises(DataError, match="sha256"):
+        read_shard(path1)
+    _small(tmp_path)
+    assert (tmp_path / shard_name(0)).stat().st_mtime_ns == before[0]
+    read_shard(path1)
+    read_shard(tmp_path / shard_name(2))
+
+
+def test_bad_shards_are_named(tmp_path):
+    _small(tmp_path, count=2)
+    side = tmp_path / "shard-00000.json"
+    meta = json.loads(side.read_text())
+    meta["schema_version"] = 99
+    side.write_text(json.dumps(meta))
+    with pytest.raises(DataError, match=r"shard-00000\.json.*schema_version 99, expected 1"):
+        read_shard(tmp_path / shard_name(0))
+    with pytest.raises(DataError, match="shard file missing"):
+        read_shard(tmp_path / shard_name(7))
+    with pytest.raises(ValueError, match="tier"):
+        generate_tier("crumple", 1, tmp_path)

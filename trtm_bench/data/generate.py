@@ -1,0 +1,110 @@
+"""Generate one tier of simulated cloths as checksummed shards (resumable, shardable)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+import trtm_bench
+from trtm_bench.cloth.params import ClothParams, StepParams
+from trtm_bench.cloth.simulator import ClothSimulator
+from trtm_bench.cloth.templates import get_template
+from trtm_bench.cloth.tiers import TIERS, simulate_tier
+from trtm_bench.data import schema
+from trtm_bench.data.shards import shard_name, verify_shard, write_manifest, write_shard
+
+log = logging.getLogger(__name__)
+
+
+def sample_seed(base_seed: int, tier: str, index: int) -> int:
+    """The seed of sample `index` of `tier`: independent of shard size, batch and job layout."""
+    ss = np.random.SeedSequence([int(base_seed), TIERS.index(tier), int(index)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shard_size: int = 64,
+                  batch: int = 32, template: str = "template_square", params: ClothParams | None = None,
+                  step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
+                  progress: bool = True) -> dict[str, Any]:
+    """Simulate `count` samples of `tier` into `out/shard-*.npz`; skips shards that already verify.
+
+    `job=(i, k)` makes this call produce only shards with index % k == i, so k independent jobs
+    share the work; each writes the manifest of the shards that exist when it finishes.
+    Returns the manifest.
+    """
+    if tier not in TIERS:
+        raise ValueError(f"tier: expected one of {TIERS}, got {tier!r}")
+    if count < 0 or shard_size < 1 or batch < 1:
+        raise ValueError(f"count >= 0, shard_size >= 1, batch >= 1 expected; got {count}, {shard_size}, {batch}")
+    job_i, job_k = job
+    if not (0 <= job_i < job_k):
+        raise ValueError(f"shard job {job_i}/{job_k}: expected 0 <= I < K")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmpl = get_template(template)
+    params = params or ClothParams()
+    step = step or StepParams()
+    sim = ClothSimulator(tmpl, params, step, device=device)
+    meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
+            "count": int(count), "seed": int(seed), "shard_size": int(shard_size),
+            "cloth_params": params.to_dict(), "step_params": asdict(step),
+            "units": {"vertices": "m", "frame": "world, z up, table at cloth_params.table_height"}}
+    # Shards made under other settings are stale; the sample count only moves the last shard.
+    config = {k: meta[k] for k in ("version", "tier", "template", "seed", "shard_size", "cloth_params", "step_params")}
+    config_sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+    n_shards = (count + shard_size - 1) // shard_size
+    for stale in sorted(out.glob("shard-*.npz")):
+        index = int(stale.stem.split("-")[1])
+        if index >= n_shards:
+            stale.unlink()
+            stale.with_suffix(".json").unlink(missing_ok=True)
+
+    def fresh(s: int) -> bool:
+        side = verify_shard(out / shard_name(s))
+        expected = min(shard_size, count - s * shard_size)
+        return side is not None and side.get("config_sha256") == config_sha and side.get("count") == expected
+
+    mine = [s for s in range(n_shards) if s % job_k == job_i]
+    todo = [s for s in mine if not fresh(s)]
+    log.info("tier %s: %d shards, %d mine, %d to make", tier, n_shards, len(mine), len(todo))
+    total = sum(min(shard_size, count - s * shard_size) for s in todo)
+    bar = tqdm(total=total, desc=f"generate {tier}", unit="sample", disable=not progress)
+    rejected = 0
+    start = time.perf_counter()
+    for s in todo:
+        first = s * shard_size
+        indices = list(range(first, min(count, first + shard_size)))
+        seeds = [sample_seed(seed, tier, i) for i in indices]
+        verts, acts, attempts = [], [], []
+        for b0 in range(0, len(seeds), batch):
+            res = simulate_tier(sim, tier, seeds[b0:b0 + batch])
+            verts.append(res.vertices.astype(np.float32))
+            acts += [json.dumps(p) for p in res.params]
+            attempts.append(res.attempts)
+            rejected += len(res.rejected)
+            bar.update(len(res.seeds))
+            bar.set_postfix(rejected=rejected)
+        arrays = {
+            schema.VERTICES: np.concatenate(verts), schema.SEED: np.array(seeds, dtype=np.int64),
+            schema.ATTEMPTS: np.concatenate(attempts).astype(np.int64), schema.ACTIONS: np.array(acts),
+            schema.SAMPLE_INDEX: np.array(indices, dtype=np.int64),
+            schema.KEYPOINTS: tmpl.keypoints.astype(np.int64), schema.FACES: tmpl.faces.astype(np.int64),
+        }
+        write_shard(out / shard_name(s), arrays, {"index": s, "first_sample": first, "tier": tier,
+                                                  "config_sha256": config_sha})
+    bar.close()
+    meta["config_sha256"] = config_sha
+    manifest = write_manifest(out, meta)
+    elapsed = time.perf_counter() - start
+    if total:
+        log.info("tier %s: %d samples in %.1f s (%.2f samples/s), %d draws rejected", tier, total, elapsed,
+                 total / elapsed, rejected)
+    return manifest
