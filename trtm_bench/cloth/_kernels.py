@@ -20,7 +20,7 @@ STATUS_NONFINITE = 1
 STATUS_EXPLODED = 2
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _project_distance(x, inv_w, i, j, rest, alpha_t):
     dx0 = x[i, 0] - x[j, 0]
     dx1 = x[i, 1] - x[j, 1]
@@ -41,7 +41,7 @@ def _project_distance(x, inv_w, i, j, rest, alpha_t):
     x[j, 2] -= wj * dx2
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _project_bend(x, inv_w, a, b, c, alpha_t):
     # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
     denom = inv_w[a] + 4.0 * inv_w[b] + inv_w[c] + alpha_t
@@ -54,7 +54,7 @@ def _project_bend(x, inv_w, a, b, c, alpha_t):
         x[c, k] += inv_w[c] * lam
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _project_min_distance(x, inv_w, i, j, dmin):
     # Unilateral: two vertices two grid steps apart may not come closer than the cloth thickness,
     # which is what stops the cloth folding over itself within one ring (too close for contacts).
@@ -76,7 +76,7 @@ def _project_min_distance(x, inv_w, i, j, dmin):
     x[j, 2] -= wj * dx2
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Barycentric weights (u, v, w) of the point of triangle abc closest to p, and 1 if that
     point lies inside the face (not on an edge or corner)."""
@@ -115,7 +115,7 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     return 1.0 - v - w, v, w, 1
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _tri_normal(x, ia, ib, ic):
     e10 = x[ib, 0] - x[ia, 0]; e11 = x[ib, 1] - x[ia, 1]; e12 = x[ib, 2] - x[ia, 2]
     e20 = x[ic, 0] - x[ia, 0]; e21 = x[ic, 1] - x[ia, 1]; e22 = x[ic, 2] - x[ia, 2]
@@ -128,13 +128,13 @@ def _tri_normal(x, ia, ib, ic):
     return n0 / ln, n1 / ln, n2 / ln
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _cell_key(ix, iy, iz, mask):
     h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)
     return h & mask
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols, radius_vt,
                       cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
     """Test the triangles around vertex j against vertex i; append those within radius_vt."""
@@ -181,7 +181,7 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, c
     return n_cand
 
 
-@njit
+@njit(error_model="numpy")
 def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, frame_dt, edge_max,
                       n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
                       bucket_items, cells):
@@ -258,7 +258,7 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
     return n_cand
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _resolve_contact(x, xprev, inv_w, faces, i, t, side, thickness, mu):
     ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
     u, v, w, inside = _closest_on_triangle(
@@ -304,7 +304,7 @@ def _resolve_contact(x, xprev, inv_w, faces, i, t, side, thickness, mu):
     x[ic, 0] -= wc * d0; x[ic, 1] -= wc * d1; x[ic, 2] -= wc * d2
 
 
-@njit
+@njit(error_model="numpy")
 def _vertex_normals(x, normals, layers, rows, cols):
     n_grid = rows * cols
     for l in range(layers):
@@ -325,7 +325,7 @@ def _vertex_normals(x, normals, layers, rows, cols):
                     normals[i, 0] = 0.0; normals[i, 1] = 0.0; normals[i, 2] = 1.0
 
 
-@njit
+@njit(error_model="numpy")
 def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
                        a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
     n_grid = rows * cols
@@ -380,7 +380,7 @@ def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
         _project_distance(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch)
 
 
-@njit(inline="always")
+@njit(inline="always", error_model="numpy")
 def _long_range_attach(x, inv_w, rest, anchor, n_grid):
     # Long-range attachments (Kim et al. 2012): no vertex of the held layer may be farther from
     # the held vertex than along the flat cloth, which stops the stretch of a hanging cloth that a
@@ -397,7 +397,7 @@ def _long_range_attach(x, inv_w, rest, anchor, n_grid):
             x[i, 0] += s * d0; x[i, 1] += s * d1; x[i, 2] += s * d2
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               faces, vert_tris, stitches, seam_vertex,
               grip_pos, grip_active, grip_verts, prog_len, settle_frames,

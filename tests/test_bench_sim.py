@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+import json
+
+from trtm_bench.bench.sim import format_table, run_bench
+from trtm_bench.cli import main
+
+
+def test_bench_sim_reports_ours_per_batch(small_square):
+    report = run_bench(batches=(1, 2), episodes=("drop",), peers=(), template=small_square)
+    rows = report["episodes"]["drop"]["ours"]
+    assert [r["batch"] for r in rows] == [1, 2]
+    for r in rows:
+        assert r["episodes_per_s"] > 0 and r["unhealthy"] == 0
+        assert 0 < r["stats"]["coverage"] <= 1.05
+    assert "drop" in format_table(report)
+
+
+def test_bench_sim_command_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sim", "--batch", "1", "--episodes", "fold", "--peers", "", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["episodes"]["fold"]["ours"][0]["crossings_max"] == 0
+    assert "fold" in capsys.readouterr().out
