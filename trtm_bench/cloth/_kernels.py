@@ -593,15 +593,18 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                 status = STATUS_EXPLODED
                 break
             if frame >= n_t and settle_dist > 0.0:
-                # At rest when no vertex has moved more than settle_dist over the last window.
+                # At rest when, over the last window, vertices moved settle_dist on average and
+                # none more than ten times that (contacts at fold ridges jitter by about a mm).
                 calm += 1
                 if calm >= settle_window:
                     moved2 = 0.0
+                    moved_sum = 0.0
                     for i in range(n_v):
                         m2 = (x[i, 0] - x_check[i, 0]) ** 2 + (x[i, 1] - x_check[i, 1]) ** 2 + (x[i, 2] - x_check[i, 2]) ** 2
+                        moved_sum += math.sqrt(m2)
                         if m2 > moved2:
                             moved2 = m2
-                    if moved2 < settle_dist * settle_dist:
+                    if moved_sum < settle_dist * n_v and moved2 < 100.0 * settle_dist * settle_dist:
                         break
                     calm = 0
                     x_check[:, :] = x

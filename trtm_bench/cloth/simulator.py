@@ -80,14 +80,15 @@ class ClothSimulator:
         device: where to run: "cpu", "cuda", "cuda:1", ... (any torch device).
         backend: "kernel" (the compiled CPU kernel), "torch" (the sliced torch path, any device), or
             "auto": the kernel on the CPU, torch elsewhere.
-        settle_dist: a cloth none of whose vertices moved more than this (m) over the last
-            `settle_window` frames after its programme ended stops early; 0 disables early stopping.
+        settle_dist: a cloth whose vertices moved less than this on average (m), and none more than
+            ten times this, over the last `settle_window` frames after its programme ended has come
+            to rest and stops early; 0 disables early stopping.
         strain_limit: an edge stretched or compressed by more than this fraction marks the cloth
             as exploded.
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
-                 step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.002,
+                 step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.0005,
                  settle_window: int = 24, strain_limit: float = 0.5) -> None:
         self.template = template
         self.params = params or ClothParams()

@@ -292,8 +292,8 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
             x_check = torch.where((at_end | (lengths == 0))[:, None, None], x, x_check)
             calm = torch.where(after & running, calm + 1, calm)
             check = running & after & (calm >= sim.settle_window)
-            moved = torch.linalg.vector_norm(x - x_check, dim=-1).amax(-1)
-            rest_now = check & (moved < sim.settle_dist)
+            moved = torch.linalg.vector_norm(x - x_check, dim=-1)
+            rest_now = check & (moved.mean(-1) < sim.settle_dist) & (moved.amax(-1) < 10.0 * sim.settle_dist)
             running = running & ~rest_now
             again = check & ~rest_now
             calm = torch.where(again, torch.zeros_like(calm), calm)
