@@ -167,3 +167,25 @@ def test_crossing_counter_on_a_pierced_triangle():
 
     t = square()
     assert count_crossings(t.vertices_rest, t.faces) == 0
+
+
+def test_shirt_layers_stay_sewn_and_apart():
+    from trtm_bench.cloth.templates import get_template
+
+    t = get_template("shirt")
+    sim = ClothSimulator(t)
+    x = simulate_tier(sim, "drag", [0]).vertices[0]
+    s = t.stitches
+    gap = np.linalg.norm(x[s[:, 0]] - x[s[:, 1]], axis=1)
+    assert np.abs(gap - t.layer_gap).max() < 0.5 * t.layer_gap
+    assert min_separation(x, t) >= sim.params.thickness / 2
+    assert count_crossings(x, t.faces, stitches=s) == 0
+
+
+def test_sewn_vertices_count_as_one_point():
+    # a layer-0 edge meeting a layer-1 triangle at a sewn vertex is a seam, not a crossing
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, -1], [0.2, 0.2, 1.0]])
+    faces = np.array([[0, 1, 2]])
+    edge = np.array([[3, 4]])
+    assert count_crossings(verts, faces, edge) == 1
+    assert count_crossings(verts, faces, edge, stitches=np.array([[0, 3]])) == 0

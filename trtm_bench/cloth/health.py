@@ -11,18 +11,20 @@ from trtm_bench.cloth.templates import ClothTemplate
 
 
 @njit(cache=True)
-def _count_crossings(x, faces, edges):
+def _count_crossings(x, faces, edges, ident):
     n = 0
     for e in range(edges.shape[0]):
         p = edges[e, 0]; q = edges[e, 1]
+        pi = ident[p]; qi = ident[q]
         emin0 = min(x[p, 0], x[q, 0]); emax0 = max(x[p, 0], x[q, 0])
         emin1 = min(x[p, 1], x[q, 1]); emax1 = max(x[p, 1], x[q, 1])
         emin2 = min(x[p, 2], x[q, 2]); emax2 = max(x[p, 2], x[q, 2])
         d0 = x[q, 0] - x[p, 0]; d1 = x[q, 1] - x[p, 1]; d2 = x[q, 2] - x[p, 2]
         for t in range(faces.shape[0]):
-            a = faces[t, 0]; b = faces[t, 1]; c = faces[t, 2]
-            if a == p or a == q or b == p or b == q or c == p or c == q:
+            a = ident[faces[t, 0]]; b = ident[faces[t, 1]]; c = ident[faces[t, 2]]
+            if a == pi or a == qi or b == pi or b == qi or c == pi or c == qi:
                 continue
+            a = faces[t, 0]; b = faces[t, 1]; c = faces[t, 2]
             if max(x[a, 0], x[b, 0], x[c, 0]) < emin0 or min(x[a, 0], x[b, 0], x[c, 0]) > emax0:
                 continue
             if max(x[a, 1], x[b, 1], x[c, 1]) < emin1 or min(x[a, 1], x[b, 1], x[c, 1]) > emax1:
@@ -51,20 +53,26 @@ def _count_crossings(x, faces, edges):
     return n
 
 
-def count_crossings(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray | None = None) -> int:
+def count_crossings(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray | None = None,
+                    stitches: np.ndarray | None = None) -> int:
     """Number of (edge, triangle) pairs, sharing no vertex, where the edge pierces the triangle.
 
     A sound cloth has none: every crossing is one layer passing through another. The same function
-    counts the final meshes of every engine in the benchmark.
+    counts the final meshes of every engine in the benchmark. Vertices sewn together (`stitches`,
+    pairs `[S, 2]`) are one point of the garment, so an edge and a triangle meeting at a seam share it.
 
     Shapes: vertices `[V, 3]`, faces `[F, 3]`, edges `[E, 2]` (default: the triangles' sides).
     """
+    ident = np.arange(len(vertices), dtype=np.int64)
+    if stitches is not None and len(stitches):
+        st = np.asarray(stitches, dtype=np.int64)
+        ident[st[:, 1]] = st[:, 0]
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     if edges is None:
         e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
         edges = np.unique(np.sort(e, axis=1), axis=0)
     return int(_count_crossings(np.ascontiguousarray(vertices, dtype=np.float64), faces,
-                                np.ascontiguousarray(edges, dtype=np.int64)))
+                                np.ascontiguousarray(edges, dtype=np.int64), ident))
 
 
 def edge_strain(vertices: np.ndarray, template: ClothTemplate) -> np.ndarray:

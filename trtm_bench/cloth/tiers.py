@@ -35,7 +35,7 @@ def health_reasons(result: SimResult, faces: np.ndarray, template, table_height:
         elif x[:, 2].min() < table_height - 1e-4:
             out.append(f"below table by {table_height - x[:, 2].min():.4f} m")
         else:
-            n = count_crossings(x, faces)
+            n = count_crossings(x, faces, stitches=template.stitches)
             out.append(f"{n} edge-triangle crossings" if n else "")
     return out
 
