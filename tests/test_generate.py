@@ -63,3 +63,16 @@ def test_bad_shards_are_named(tmp_path):
         read_shard(tmp_path / shard_name(7))
     with pytest.raises(ValueError, match="tier"):
         generate_tier("crumple", 1, tmp_path)
+
+
+def test_ray_executor_makes_the_same_bytes(tmp_path):
+    ray = pytest.importorskip("ray")
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    _small(local)
+    try:
+        manifest = _small(remote, executor="ray", ray_workers=2)
+    finally:
+        ray.shutdown()
+    assert manifest["samples"] == 5
+    for s in range(3):
+        assert (local / shard_name(s)).read_bytes() == (remote / shard_name(s)).read_bytes()

@@ -50,7 +50,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     params = ClothParams.load(args.cloth_params) if args.cloth_params else ClothParams()
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
                              batch=args.batch, template=args.template, params=params, job=args.shard,
-                             device=args.device)
+                             device=args.device, executor=args.executor, ray_address=args.ray_address,
+                             ray_workers=args.ray_workers)
     print(f"{args.out}: {manifest['samples']} samples in {len(manifest['shards'])} shards")
     return 0
 
@@ -71,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--template", default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
     gen.add_argument("--device", default="cpu")
+    gen.add_argument("--executor", choices=("local", "ray"), default="local",
+                     help="ray: shards as Ray tasks (local Ray, or --ray-address for a cluster)")
+    gen.add_argument("--ray-address", default=None)
+    gen.add_argument("--ray-workers", type=int, default=None, help="CPUs of a local Ray (default: all)")
     gen.set_defaults(func=cmd_generate)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")

@@ -6,7 +6,7 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,14 +30,62 @@ def sample_seed(base_seed: int, tier: str, index: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
+@dataclass(frozen=True)
+class ShardSpec:
+    """Everything a job needs to make any shard of a tier (picklable, for remote workers)."""
+
+    tier: str
+    count: int
+    seed: int
+    shard_size: int
+    batch: int
+    template: str
+    params: ClothParams
+    step: StepParams
+    device: str
+    config_sha: str
+
+
+def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> tuple[int, int]:
+    """Simulate and write shard `index` of a tier; returns (samples written, draws rejected)."""
+    out = Path(out)
+    tmpl = get_template(spec.template)
+    sim = ClothSimulator(tmpl, spec.params, spec.step, device=spec.device)
+    first = index * spec.shard_size
+    indices = list(range(first, min(spec.count, first + spec.shard_size)))
+    seeds = [sample_seed(spec.seed, spec.tier, i) for i in indices]
+    verts, acts, attempts = [], [], []
+    rejected = 0
+    for b0 in range(0, len(seeds), spec.batch):
+        res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch])
+        verts.append(res.vertices.astype(np.float32))
+        acts += [json.dumps(p) for p in res.params]
+        attempts.append(res.attempts)
+        rejected += len(res.rejected)
+        if on_batch is not None:
+            on_batch(len(res.seeds))
+    arrays = {
+        schema.VERTICES: np.concatenate(verts), schema.SEED: np.array(seeds, dtype=np.int64),
+        schema.ATTEMPTS: np.concatenate(attempts).astype(np.int64), schema.ACTIONS: np.array(acts),
+        schema.SAMPLE_INDEX: np.array(indices, dtype=np.int64),
+        schema.KEYPOINTS: tmpl.keypoints.astype(np.int64), schema.FACES: tmpl.faces.astype(np.int64),
+    }
+    write_shard(out / shard_name(index), arrays, {"index": index, "first_sample": first, "tier": spec.tier,
+                                                  "config_sha256": spec.config_sha})
+    return len(indices), rejected
+
+
 def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shard_size: int = 64,
                   batch: int = 32, template: str = "template_square", params: ClothParams | None = None,
                   step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
-                  progress: bool = True) -> dict[str, Any]:
+                  progress: bool = True, executor: str = "local", ray_address: str | None = None,
+                  ray_workers: int | None = None) -> dict[str, Any]:
     """Simulate `count` samples of `tier` into `out/shard-*.npz`; skips shards that already verify.
 
     `job=(i, k)` makes this call produce only shards with index % k == i, so k independent jobs
     share the work; each writes the manifest of the shards that exist when it finishes.
+    `executor="ray"` runs this job's shards as Ray tasks: on a local Ray of `ray_workers` CPUs, or on
+    the cluster at `ray_address` (workers must see `out`, e.g. a shared file system).
     Returns the manifest.
     """
     if tier not in TIERS:
@@ -52,7 +100,6 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     tmpl = get_template(template)
     params = params or ClothParams()
     step = step or StepParams()
-    sim = ClothSimulator(tmpl, params, step, device=device)
     meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
             "count": int(count), "seed": int(seed), "shard_size": int(shard_size),
             "cloth_params": params.to_dict(), "step_params": asdict(step),
@@ -77,29 +124,30 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     log.info("tier %s: %d shards, %d mine, %d to make", tier, n_shards, len(mine), len(todo))
     total = sum(min(shard_size, count - s * shard_size) for s in todo)
     bar = tqdm(total=total, desc=f"generate {tier}", unit="sample", disable=not progress)
-    rejected = 0
     start = time.perf_counter()
-    for s in todo:
-        first = s * shard_size
-        indices = list(range(first, min(count, first + shard_size)))
-        seeds = [sample_seed(seed, tier, i) for i in indices]
-        verts, acts, attempts = [], [], []
-        for b0 in range(0, len(seeds), batch):
-            res = simulate_tier(sim, tier, seeds[b0:b0 + batch])
-            verts.append(res.vertices.astype(np.float32))
-            acts += [json.dumps(p) for p in res.params]
-            attempts.append(res.attempts)
-            rejected += len(res.rejected)
-            bar.update(len(res.seeds))
+    rejected = 0
+    spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha)
+    if executor == "local":
+        for s in todo:
+            n, r = make_shard(spec, s, out, on_batch=lambda k: bar.update(k))
+            rejected += r
             bar.set_postfix(rejected=rejected)
-        arrays = {
-            schema.VERTICES: np.concatenate(verts), schema.SEED: np.array(seeds, dtype=np.int64),
-            schema.ATTEMPTS: np.concatenate(attempts).astype(np.int64), schema.ACTIONS: np.array(acts),
-            schema.SAMPLE_INDEX: np.array(indices, dtype=np.int64),
-            schema.KEYPOINTS: tmpl.keypoints.astype(np.int64), schema.FACES: tmpl.faces.astype(np.int64),
-        }
-        write_shard(out / shard_name(s), arrays, {"index": s, "first_sample": first, "tier": tier,
-                                                  "config_sha256": config_sha})
+    elif executor == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=ray_address, num_cpus=None if ray_address else ray_workers,
+                     include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(make_shard)
+        pending = [remote.remote(spec, s, str(out)) for s in todo]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            n, r = ray.get(done[0])
+            rejected += r
+            bar.update(n)
+            bar.set_postfix(rejected=rejected)
+    else:
+        raise ValueError(f"executor: expected 'local' or 'ray', got {executor!r}")
     bar.close()
     meta["config_sha256"] = config_sha
     manifest = write_manifest(out, meta)
