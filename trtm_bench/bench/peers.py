@@ -56,6 +56,12 @@ FOLD_NEAR_FRACTION = 0.20          # fold: grasped corner within 20 % of the lon
 # stable on both episodes at 1 ms with self-collision (5 m/dt^2 and more explode on contact).
 PYBULLET_STIFFNESS_CAP = 1.5
 
+# The turn angle per vertex at which pybullet's bending springs match the plate's moment: a right
+# angle, the sharpest bend the grid resolves. Matching at 1 rad (the fold ridge radius) gives springs
+# 2x stiffer that unfold the fold episode; matching at 180 degrees gives springs 2.4x softer under
+# which the dropped cloth lands in a 6 cm pile.
+PYBULLET_BEND_MATCH_ANGLE = math.pi / 2
+
 # Blender's cloth solver measures time in frames scaled by `time_scale`, and scales gravity by
 # 0.001, i.e. one solver time unit is sqrt(0.001) s; all rates are converted with this unit.
 BLENDER_TIME_UNIT_S = math.sqrt(1.0e-3)
@@ -129,6 +135,9 @@ def _check_inputs(episode: Episode, template: ClothTemplate) -> tuple[np.ndarray
                          f"({template.n_vertices}, 3) for template {template.name}")
     if not np.isfinite(init).all():
         raise ValueError(f"episode {episode.name}: initial_vertices must be finite")
+    if len(template.stitches):
+        # Seams would need engine-specific point constraints between the layers; none is built.
+        raise NotImplementedError(f"template {template.name}: peers do not model seams (stitches)")
     v = episode.grasped_vertex
     if not 0 <= v < template.n_vertices:
         raise ValueError(f"episode {episode.name}: grasped vertex {v} outside [0, {template.n_vertices})")
@@ -254,11 +263,13 @@ def pybullet_mapping(template: ClothTemplate, params: ClothParams, dt: float) ->
     h = float(np.mean(template.spacing))
     cap = PYBULLET_STIFFNESS_CAP * m / dt ** 2
     elastic = min(params.stretch_stiffness, cap)
-    # Skip-one bending springs have zero stiffness when flat and grow with the fold angle, so no
-    # linear match exists; matching the plate moment D*kappa at the tightest fold the grid holds
-    # (a 180 degree turn at one vertex, kappa = pi/h) gives k = pi D / (2 h^2). Stiffer values
-    # unfold a folded cloth, softer ones let it collapse.
-    bending = min(math.pi * _mean_bend(params) / (2.0 * h * h), elastic)
+    # Skip-one bending springs have zero stiffness when flat and grow with the turn angle theta at
+    # the middle vertex, so no linear match exists. Equating the spring's moment per unit width,
+    # 2 k h (1 - cos(theta/2)) sin(theta/2), with the plate moment D * theta / h at one angle gives
+    # k = D theta / (2 h^2 (1 - cos(theta/2)) sin(theta/2)); see PYBULLET_BEND_MATCH_ANGLE.
+    theta = PYBULLET_BEND_MATCH_ANGLE
+    bending = _mean_bend(params) * theta / (2.0 * h * h * (1.0 - math.cos(theta / 2)) * math.sin(theta / 2))
+    bending = min(bending, elastic)
     return {
         "mass": params.areal_density * template.area,
         "collision_margin": params.thickness / 2.0,
@@ -360,8 +371,9 @@ def run_pybullet(episode: Episode, template: ClothTemplate, params: ClothParams 
         "pybullet integrates springs explicitly); diagonals get the same stiffness, so "
         f"shear_stiffness={params.shear_stiffness:g} is not represented",
         f"springDampingStiffness {mp['damping']:.4g} N*s/m along springs (Rayleigh beta = dt/2)",
-        f"springBendingStiffness {mp['bending']:.4g} N/m on skip-one springs (pi D / 2h^2: plate "
-        "moment matched at a 180 degree fold over one vertex)",
+        f"springBendingStiffness {mp['bending']:.4g} N/m on skip-one springs (plate moment D*kappa "
+        f"matched at a {math.degrees(PYBULLET_BEND_MATCH_ANGLE):.0f} degree turn over one vertex; the "
+        "springs are nonlinear, softer below and stiffer above that angle)",
         f"collisionMargin {mp['collision_margin']:.4g} m (thickness/2), frictionCoeff "
         f"{params.friction:g} for table and self contact (self_friction={params.self_friction:g} not "
         "separate)",

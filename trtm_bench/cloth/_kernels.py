@@ -61,9 +61,12 @@ def _project_min_distance(x, inv_w, i, j, dmin):
     dx0 = x[i, 0] - x[j, 0]
     dx1 = x[i, 1] - x[j, 1]
     dx2 = x[i, 2] - x[j, 2]
-    length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+    l2 = dx0 * dx0 + dx1 * dx1 + dx2 * dx2
+    if l2 >= dmin * dmin:
+        return
+    length = math.sqrt(l2)
     wsum = inv_w[i] + inv_w[j]
-    if length >= dmin or length < 1e-12 or wsum == 0.0:
+    if length < 1e-12 or wsum == 0.0:
         return
     s = (dmin - length) / (wsum * length)
     wi = inv_w[i] * s
