@@ -76,3 +76,23 @@ def test_ray_executor_makes_the_same_bytes(tmp_path):
     assert manifest["samples"] == 5
     for s in range(3):
         assert (local / shard_name(s)).read_bytes() == (remote / shard_name(s)).read_bytes()
+
+
+def test_load_dataset_streams_and_splits(tmp_path):
+    from torch.utils.data import DataLoader
+
+    from trtm_bench.data.loaders import collate, load_dataset
+
+    generate_tier("drag", 6, tmp_path / "drag", shard_size=4, batch=4, template="smaller_square", progress=False)
+    generate_tier("drop", 3, tmp_path / "drop", shard_size=4, batch=4, template="smaller_square", progress=False)
+    ds = load_dataset(tmp_path)
+    assert len(ds) == 9
+    parts = [load_dataset(tmp_path, split=s, split_fractions=(0.5, 0.25)) for s in ("train", "val", "test")]
+    assert sum(len(p) for p in parts) == 9
+    batch = next(iter(DataLoader(ds, batch_size=4, collate_fn=collate)))
+    assert batch[schema.VERTICES].shape == (4, 441, 3)
+    assert batch["tier"] == ["drag"] * 4
+    only_drop = load_dataset(tmp_path, tiers=("drop",))
+    assert len(only_drop) == 3 and only_drop[0]["tier"] == "drop"
+    with pytest.raises(DataError, match="no manifest"):
+        load_dataset(tmp_path / "nothing")

@@ -1,0 +1,118 @@
+"""PyTorch datasets over this toolkit's shards (the layout of `data/README.md`)."""
+
+from __future__ import annotations
+
+import json
+from bisect import bisect_right
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from trtm_bench.data import schema
+from trtm_bench.data.shards import DataError, read_shard
+
+SPLITS = ("train", "val", "test", "all")
+
+
+def _split_of(sample_index: int, seed: int, fractions: tuple[float, float]) -> str:
+    """A sample's split, from a hash of its index: stable when the set grows."""
+    u = np.random.default_rng([seed, sample_index]).random()
+    return "train" if u < fractions[0] else ("val" if u < fractions[0] + fractions[1] else "test")
+
+
+class ShardDataset(Dataset):
+    """Samples of one or more tiers, read shard by shard (never the whole set at once).
+
+    Random access loads the shard holding the sample and keeps the `cache_shards` most recently used
+    shards in memory; a loader that visits samples in shard order reads each shard once.
+
+    Args:
+        root: a tier folder (with `manifest.json`) or a folder of tier folders.
+        split: "train", "val", "test" or "all"; samples are assigned by a seeded hash of their index
+            within the tier, 90/5/5 by default.
+        tiers: which tier folders to read under a root of several (default: all found).
+    """
+
+    def __init__(self, root: str | Path, split: str = "all", tiers: tuple[str, ...] | None = None,
+                 split_fractions: tuple[float, float] = (0.90, 0.05), split_seed: int = 0,
+                 cache_shards: int = 2) -> None:
+        if split not in SPLITS:
+            raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+        root = Path(root)
+        if (root / "manifest.json").exists():
+            tier_dirs = [root]
+        else:
+            tier_dirs = sorted(p.parent for p in root.glob("*/manifest.json"))
+            if tiers is not None:
+                tier_dirs = [d for d in tier_dirs if d.name in tiers]
+        if not tier_dirs:
+            raise DataError(f"{root}: no manifest.json here or in a sub-folder (expected a generated tier)")
+        self.cache_shards = cache_shards
+        self._cache: OrderedDict[Path, dict[str, np.ndarray]] = OrderedDict()
+        self._index: list[tuple[Path, int, str]] = []  # (shard path, row, tier)
+        for d in tier_dirs:
+            manifest = self._manifest(d)
+            for shard in manifest["shards"]:
+                rows = range(shard["count"])
+                for r in rows:
+                    sample = shard["first_sample"] + r
+                    if split == "all" or _split_of(sample, split_seed, split_fractions) == split:
+                        self._index.append((d / shard["file"], r, manifest["tier"]))
+
+    @staticmethod
+    def _manifest(d: Path) -> dict[str, Any]:
+        path = d / "manifest.json"
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{path}: not valid JSON ({exc})") from exc
+        if manifest.get("schema_version") != schema.SCHEMA_VERSION:
+            raise DataError(f"{path}: schema_version {manifest.get('schema_version')!r}, "
+                            f"expected {schema.SCHEMA_VERSION}")
+        for field in ("tier", "shards"):
+            if field not in manifest:
+                raise DataError(f"{path}: missing field {field!r}")
+        return manifest
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def _shard(self, path: Path) -> dict[str, np.ndarray]:
+        if path in self._cache:
+            self._cache.move_to_end(path)
+            return self._cache[path]
+        arrays = read_shard(path)
+        self._cache[path] = arrays
+        while len(self._cache) > self.cache_shards:
+            self._cache.popitem(last=False)
+        return arrays
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        path, row, tier = self._index[i]
+        a = self._shard(path)
+        return {
+            schema.VERTICES: torch.from_numpy(np.ascontiguousarray(a[schema.VERTICES][row])),
+            schema.KEYPOINTS: torch.from_numpy(a[schema.KEYPOINTS]),
+            schema.SEED: int(a[schema.SEED][row]),
+            schema.SAMPLE_INDEX: int(a[schema.SAMPLE_INDEX][row]),
+            "tier": tier,
+            schema.ACTIONS: str(a[schema.ACTIONS][row]),
+        }
+
+
+def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Stack tensors along a new batch dimension; keep other fields as lists."""
+    out: dict[str, Any] = {}
+    for key in samples[0]:
+        values = [s[key] for s in samples]
+        out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else values
+    return out
+
+
+def load_dataset(path: str | Path, split: str = "all", **kwargs: Any) -> ShardDataset:
+    """The samples under `path` as a PyTorch Dataset of dicts with the keys of `data/schema.py`."""
+    return ShardDataset(path, split=split, **kwargs)
