@@ -19,6 +19,7 @@ def _small(tmp_path, **kw):
 def test_generate_writes_verified_shards_and_manifest(tmp_path):
     manifest = _small(tmp_path)
     assert manifest["samples"] == 5 and len(manifest["shards"]) == 3
+    assert manifest["rejected_draws"] == sum(s["rejected_draws"] for s in manifest["shards"])
     on_disk = json.loads((tmp_path / "manifest.json").read_text())
     assert on_disk == manifest
     arrays = read_shard(tmp_path / shard_name(0))

@@ -187,7 +187,7 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, c
 @njit(error_model="numpy")
 def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, frame_dt, edge_max,
                       n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
-                      bucket_items, cells):
+                      bucket_items, cells, fill):
     """Vertex-triangle pairs closer than `radius_vt`.
 
     A triangle near vertex i has a vertex within radius_vt + 0.75 edge of it (its nearest one).
@@ -210,7 +210,7 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
         bucket_start[key + 1] += 1
     for k in range(1, bucket_start.shape[0]):
         bucket_start[k] += bucket_start[k - 1]
-    fill = bucket_start.copy()
+    fill[:] = bucket_start
     for i in range(n_v):
         key = cells[i]
         bucket_items[fill[key]] = i
@@ -452,6 +452,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
         bucket_items = np.empty(n_v, dtype=np.int64)
         cells = np.empty(n_v, dtype=np.int64)
+        fill = np.empty(n_buckets + 1, dtype=np.int64)
         status = STATUS_OK
         calm = 0
         frame = 0
@@ -498,7 +499,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                     radius_vt = thickness + skin
                     n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
                                                frame_dt, edge_max, n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist,
-                                               stamp, bucket_start, bucket_items, cells)
+                                               stamp, bucket_start, bucket_items, cells, fill)
                     since_build = 0.0
                     x_build[:, :] = x
                     n_builds += 1

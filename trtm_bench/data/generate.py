@@ -56,12 +56,14 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
     seeds = [sample_seed(spec.seed, spec.tier, i) for i in indices]
     verts, acts, attempts = [], [], []
     rejected = 0
+    rejections: list[dict[str, Any]] = []
     for b0 in range(0, len(seeds), spec.batch):
         res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch])
         verts.append(res.vertices.astype(np.float32))
         acts += [json.dumps(p) for p in res.params]
         attempts.append(res.attempts)
         rejected += len(res.rejected)
+        rejections += [{"seed": sd, "draw": dr, "reason": why} for sd, dr, why in res.rejected]
         if on_batch is not None:
             on_batch(len(res.seeds))
     arrays = {
@@ -71,7 +73,8 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
         schema.KEYPOINTS: tmpl.keypoints.astype(np.int64), schema.FACES: tmpl.faces.astype(np.int64),
     }
     write_shard(out / shard_name(index), arrays, {"index": index, "first_sample": first, "tier": spec.tier,
-                                                  "config_sha256": spec.config_sha})
+                                                  "config_sha256": spec.config_sha, "rejected_draws": rejected,
+                                                  "rejections": rejections})
     return len(indices), rejected
 
 

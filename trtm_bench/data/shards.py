@@ -107,9 +107,11 @@ def write_manifest(root: Path, meta: dict[str, Any]) -> dict[str, Any]:
     for side_path in sorted(root.glob("shard-*.json")):
         side = verify_shard(side_path.with_suffix(".npz"))
         if side is not None:
-            shards.append({k: side[k] for k in ("index", "file", "count", "sha256", "first_sample")})
+            shards.append({k: side.get(k) for k in ("index", "file", "count", "sha256", "first_sample",
+                                                    "rejected_draws")})
     manifest = dict(meta)
     manifest.update({"schema_version": schema.SCHEMA_VERSION, "shards": shards,
-                     "samples": int(sum(s["count"] for s in shards))})
+                     "samples": int(sum(s["count"] for s in shards)),
+                     "rejected_draws": int(sum(s["rejected_draws"] or 0 for s in shards))})
     atomic_write_json(root / "manifest.json", manifest)
     return manifest
