@@ -22,3 +22,14 @@ def test_bench_sim_command_writes_json(tmp_path, capsys):
     report = json.loads(out.read_text())
     assert report["episodes"]["fold"]["ours"][0]["crossings_max"] == 0
     assert "fold" in capsys.readouterr().out
+
+
+def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
+    from trtm_bench.bench.generate import format_table
+    from trtm_bench.bench.generate import run_bench as run_generate
+
+    report = run_generate(batch=2, samples=2, image_size=64, template="smaller_square")
+    assert set(report["tiers"]) == {"drag", "fold", "drop"}
+    assert report["render_ms_per_image"] > 0
+    assert report["projected_hours"]["paper"] > report["projected_hours"]["smoke"] > 0
+    assert "profile paper" in format_table(report)

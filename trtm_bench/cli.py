@@ -56,6 +56,17 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_generate(args: argparse.Namespace) -> int:
+    from trtm_bench.bench.generate import format_table, run_bench
+    from trtm_bench.io import atomic_write_json
+
+    report = run_bench(batch=args.batch, samples=args.samples, image_size=args.image_size, device=args.device)
+    if args.json:
+        atomic_write_json(args.json, report)
+    print(format_table(report))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -89,6 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
     b_sim.add_argument("--blender-python", help="a Python with bpy (its own virtual environment)")
     b_sim.add_argument("--device", default="cpu")
     b_sim.set_defaults(func=cmd_bench_sim)
+    b_gen = bench_sub.add_parser("generate", help="dataset samples/s per tier, render ms, projected hours")
+    b_gen.add_argument("--json", help="write the full report here")
+    b_gen.add_argument("--batch", type=int, default=32, help="cloths simulated together (the cpu profile's)")
+    b_gen.add_argument("--samples", type=int, default=None, help="samples per tier (default: one batch)")
+    b_gen.add_argument("--image-size", type=int, default=224)
+    b_gen.add_argument("--device", default="cpu")
+    b_gen.set_defaults(func=cmd_bench_generate)
     return parser
 
 
