@@ -189,3 +189,27 @@ def test_sewn_vertices_count_as_one_point():
     edge = np.array([[3, 4]])
     assert count_crossings(verts, faces, edge) == 1
     assert count_crossings(verts, faces, edge, stitches=np.array([[0, 3]])) == 0
+
+
+def test_fling_of_a_flat_cloth_through_adjacent_corners_stays_flat(small_square):
+    from trtm_bench.render.raster import coverage
+
+    t = small_square
+    sim = ClothSimulator(t)
+    flat = sim.rest_state(1)[0]
+    traj, params = actions.fling(flat, t, flat[t.corners[0], :2], flat[t.corners[1], :2])
+    assert traj.vertices.shape[1] == 2 and params["action"] == "fling"
+    r = sim.run(flat[None], traj)
+    assert health_reasons(r, t.faces, t) == [""]
+    assert coverage(r.vertices[0], t.faces, t.area) > 0.9
+
+
+def test_pick_place_carries_the_point_to_the_place(small_square):
+    t = small_square
+    sim = ClothSimulator(t)
+    flat = sim.rest_state(1)[0]
+    place = flat[t.corners[0], :2] - 0.08   # drag the corner outwards: the cloth follows flat
+    traj, params = actions.pick_place(flat, t, flat[t.corners[0], :2], place)
+    r = sim.run(flat[None], traj)
+    assert r.ok.all()
+    assert np.linalg.norm(r.vertices[0, params["grasp_vertex"], :2] - place) < 0.02

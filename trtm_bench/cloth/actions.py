@@ -168,7 +168,8 @@ def sample_drop(vertices: np.ndarray, template: ClothTemplate, rng: np.random.Ge
 class FlingRanges:
     """Dual-arm grasp-hang-and-flip (FlingBot-style): grasp two points, lift and hang them apart at
     `hang_height`, swing forward by `forward` while descending, pull back by `backward` laying the
-    cloth down, release just above the table."""
+    cloth down, release just above the table. Heights and distances are for the 0.30 m template and
+    scale with the cloth's longest edge."""
 
     hang_height: float = 0.40
     stretch: float = 0.9
@@ -193,11 +194,13 @@ def fling(vertices: np.ndarray, template: ClothTemplate, pick_a: np.ndarray, pic
     axis = axis / max(np.linalg.norm(axis), 1e-9)
     normal = np.array([-axis[1], axis[0]])
     half = 0.5 * ranges.stretch * rest
-    ha = np.array([*(centre - half * axis), ranges.hang_height])
-    hb = np.array([*(centre + half * axis), ranges.hang_height])
-    fwd = np.array([*(normal * ranges.forward), -0.5 * (ranges.hang_height - ranges.lay_height)])
-    back = np.array([*(-normal * ranges.backward), 0.0])
-    lay = np.array([0.0, 0.0, ranges.lay_height - ranges.hang_height])
+    scale = template.longest_edge / 0.30
+    hang = ranges.hang_height * scale
+    ha = np.array([*(centre - half * axis), hang])
+    hb = np.array([*(centre + half * axis), hang])
+    fwd = np.array([*(normal * ranges.forward * scale), -0.5 * (hang - ranges.lay_height)])
+    back = np.array([*(-normal * ranges.backward * scale), 0.0])
+    lay = np.array([0.0, 0.0, ranges.lay_height - hang])
     paths = []
     for p, h in ((pa, ha), (pb, hb)):
         lift_s = max(_duration(pa, ha, ranges.lift_speed), _duration(pb, hb, ranges.lift_speed))
