@@ -138,7 +138,7 @@ def _cell_key(ix, iy, iz, mask):
 
 
 @njit(inline="always", error_model="numpy")
-def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols, radius_vt,
+def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col, radius_vt,
                       cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
     """Test the triangles around vertex j against vertex i; append those within radius_vt."""
     max_cand = cand_v.shape[0]
@@ -154,10 +154,10 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, c
         # ~0.7 edge or more from the vertex at rest); across a seam, the sewn partner's 1-ring likewise.
         far = 0
         for iv in (ia, ib, ic):
-            dr = abs((iv % n_grid) // cols - ri)
-            dc = abs(iv % cols - ci)
+            dr = abs(g_row[iv] - ri)
+            dc = abs(g_col[iv] - ci)
             cheb = dr if dr > dc else dc
-            if iv // n_grid == li or (excluded[i] and excluded[iv]):
+            if g_layer[iv] == li or (excluded[i] and excluded[iv]):
                 if cheb > 1:
                     far = 1
             else:
@@ -186,8 +186,8 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, c
 
 @njit(error_model="numpy")
 def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, frame_dt, edge_max,
-                      n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
-                      bucket_items, cells, fill):
+                      n_grid, rows, cols, g_layer, g_row, g_col, cand_v, cand_t, cand_side, cand_dist, stamp,
+                      bucket_start, bucket_items, cells, fill):
     """Vertex-triangle pairs closer than `radius_vt`.
 
     A triangle near vertex i has a vertex within radius_vt + 0.75 edge of it (its nearest one).
@@ -220,9 +220,9 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
     n_cand = 0
     r2 = radius_vv * radius_vv
     for i in range(n_v):
-        li = i // n_grid
-        ri = (i % n_grid) // cols
-        ci = i % cols
+        li = g_layer[i]
+        ri = g_row[i]
+        ci = g_col[i]
         # Ring 2 on the same layer, by index.
         for dr in range(-2, 3):
             for dc in range(-2, 3):
@@ -238,7 +238,7 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                 rv = math.sqrt((vel[i, 0] - vel[j, 0]) ** 2 + (vel[i, 1] - vel[j, 1]) ** 2 + (vel[i, 2] - vel[j, 2]) ** 2)
                 r_pair = min(radius_vt, thickness + 1e-3 + 8.0 * rv * frame_dt)
                 if d0 * d0 + d1 * d1 + d2 * d2 <= (r_pair + edge_max) ** 2:
-                    n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols,
+                    n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
                                                r_pair, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
         # Everything else, through the hash: the 3x3x3 block of cells of side r around x_i.
         bx = int(math.floor(x[i, 0] / cs)) - 1; by = int(math.floor(x[i, 1] / cs)) - 1
@@ -249,14 +249,12 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                     key = _cell_key(bx + ox, by + oy, bz + oz, mask)
                     for q in range(bucket_start[key], bucket_start[key + 1]):
                         j = bucket_items[q]
-                        if j // n_grid == li:
-                            rj = (j % n_grid) // cols; cj = j % cols
-                            if abs(rj - ri) <= 2 and abs(cj - ci) <= 2:
-                                continue
                         d0 = x[i, 0] - x[j, 0]; d1 = x[i, 1] - x[j, 1]; d2 = x[i, 2] - x[j, 2]
                         if d0 * d0 + d1 * d1 + d2 * d2 > r2:
                             continue
-                        n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, n_grid, cols,
+                        if g_layer[j] == li and abs(g_row[j] - ri) <= 2 and abs(g_col[j] - ci) <= 2:
+                            continue
+                        n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
                                                    radius_vt, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
     return n_cand
 
@@ -434,6 +432,14 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
     n_buckets = 1
     while n_buckets < 4 * n_v:
         n_buckets *= 2
+    # Grid coordinates of every vertex, so the contact search does no integer division.
+    g_layer = np.empty(n_v, dtype=np.int64)
+    g_row = np.empty(n_v, dtype=np.int64)
+    g_col = np.empty(n_v, dtype=np.int64)
+    for i in range(n_v):
+        g_layer[i] = i // n_grid
+        g_row[i] = (i % n_grid) // cols
+        g_col[i] = i % cols
     for b in prange(n_batch):
         x = x_all[b]
         vel = v_all[b]
@@ -498,7 +504,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                     skin = min(margin, max(1e-3, 6.0 * step_reach + 3e-3))
                     radius_vt = thickness + skin
                     n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
-                                               frame_dt, edge_max, n_grid, rows, cols, cand_v, cand_t, cand_side, cand_dist,
+                                               frame_dt, edge_max, n_grid, rows, cols, g_layer, g_row, g_col, cand_v, cand_t, cand_side, cand_dist,
                                                stamp, bucket_start, bucket_items, cells, fill)
                     since_build = 0.0
                     x_build[:, :] = x
