@@ -6,6 +6,7 @@ stages:
       deps:
         - stages/generate.py
         - trtm_bench/cloth
+        - trtm_bench/render
         - trtm_bench/data
       params:
         - base
@@ -15,3 +16,14 @@ stages:
         # persist: a killed run keeps its finished shards and a rerun makes only the missing ones
         - data/synthetic/${item}:
             persist: true
+  look:
+    cmd: python stages/look.py
+    deps:
+      - stages/look.py
+      - trtm_bench/report/dataset.py
+      - data/synthetic/drag
+      - data/synthetic/fold
+      - data/synthetic/drop
+    plots:
+      - reports/dataset_samples.png:
+          cache: false

@@ -12,3 +12,4 @@ generate:
   template: template_square
   cloth_params: null    # null: the registered defaults; or a YAML file of ClothParams fields
   device: cpu
+  image_size: 224       # registered top-view images (the authors' network input size)

@@ -29,7 +29,8 @@ def main() -> None:
     cloth = ClothParams.load(gen["cloth_params"]) if gen.get("cloth_params") else ClothParams()
     generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),
                   seed=int(base["seed"]), shard_size=int(profile["shard_size"]), batch=int(profile["batch"]),
-                  template=gen.get("template", "template_square"), params=cloth, device=gen.get("device", "cpu"))
+                  template=gen.get("template", "template_square"), params=cloth, device=gen.get("device", "cpu"),
+                  image_size=int(gen.get("image_size", 224)))
 
 
 if __name__ == "__main__":

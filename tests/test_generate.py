@@ -11,7 +11,7 @@ from trtm_bench.data.shards import DataError, read_shard, shard_name
 
 
 def _small(tmp_path, **kw):
-    args = dict(count=5, seed=3, shard_size=2, batch=2, template="smaller_square", progress=False)
+    args = dict(count=5, seed=3, shard_size=2, batch=2, template="smaller_square", progress=False, image_size=64)
     args.update(kw)
     return generate_tier("drag", out=tmp_path, **args)
 
@@ -24,6 +24,12 @@ def test_generate_writes_verified_shards_and_manifest(tmp_path):
     assert on_disk == manifest
     arrays = read_shard(tmp_path / shard_name(0))
     assert arrays[schema.VERTICES].shape == (2, 441, 3)
+    assert arrays[schema.DEPTH_U8].shape == (2, 64, 64) and arrays[schema.DEPTH_U8].dtype == np.uint8
+    sil = arrays[schema.SILHOUETTE]
+    assert ((arrays[schema.DEPTH_U8] != 255) == sil).all() and sil.any(axis=(1, 2)).all()
+    assert (arrays[schema.HEIGHT][sil] > 0).all() and (arrays[schema.HEIGHT][~sil] == 0).all()
+    assert arrays[schema.VISIBLE].shape == (2, 441) and arrays[schema.VISIBLE].any(axis=1).all()
+    assert arrays[schema.CAMERA].shape == (2, 4)
     assert json.loads(str(arrays[schema.ACTIONS][0]))[1]["action"] == "drag"
     assert arrays[schema.SAMPLE_INDEX].tolist() == [0, 1]
 
@@ -58,7 +64,7 @@ def test_bad_shards_are_named(tmp_path):
     meta = json.loads(side.read_text())
     meta["schema_version"] = 99
     side.write_text(json.dumps(meta))
-    with pytest.raises(DataError, match=r"shard-00000\.json.*schema_version 99, expected 1"):
+    with pytest.raises(DataError, match=r"shard-00000\.json.*schema_version 99, expected 2"):
         read_shard(tmp_path / shard_name(0))
     with pytest.raises(DataError, match="shard file missing"):
         read_shard(tmp_path / shard_name(7))
@@ -84,16 +90,28 @@ def test_load_dataset_streams_and_splits(tmp_path):
 
     from trtm_bench.data.loaders import collate, load_dataset
 
-    generate_tier("drag", 6, tmp_path / "drag", shard_size=4, batch=4, template="smaller_square", progress=False)
-    generate_tier("drop", 3, tmp_path / "drop", shard_size=4, batch=4, template="smaller_square", progress=False)
+    generate_tier("drag", 6, tmp_path / "drag", shard_size=4, batch=4, template="smaller_square", progress=False,
+                  image_size=32)
+    generate_tier("drop", 3, tmp_path / "drop", shard_size=4, batch=4, template="smaller_square", progress=False,
+                  image_size=32)
     ds = load_dataset(tmp_path)
     assert len(ds) == 9
     parts = [load_dataset(tmp_path, split=s, split_fractions=(0.5, 0.25)) for s in ("train", "val", "test")]
     assert sum(len(p) for p in parts) == 9
     batch = next(iter(DataLoader(ds, batch_size=4, collate_fn=collate)))
     assert batch[schema.VERTICES].shape == (4, 441, 3)
+    assert batch[schema.DEPTH_U8].shape == (4, 32, 32) and batch[schema.KEYPOINTS_XYZ].shape == (4, 9, 3)
     assert batch["tier"] == ["drag"] * 4
     only_drop = load_dataset(tmp_path, tiers=("drop",))
     assert len(only_drop) == 3 and only_drop[0]["tier"] == "drop"
     with pytest.raises(DataError, match="no manifest"):
         load_dataset(tmp_path / "nothing")
+
+
+def test_sample_grid_writes_a_png(tmp_path):
+    from trtm_bench.report.dataset import sample_grid
+
+    generate_tier("fold", 2, tmp_path / "fold", shard_size=2, batch=2, template="smaller_square", progress=False,
+                  image_size=32)
+    out = sample_grid(tmp_path, tmp_path / "grid.png", per_tier=3)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -51,7 +51,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
                              batch=args.batch, template=args.template, params=params, job=args.shard,
                              device=args.device, executor=args.executor, ray_address=args.ray_address,
-                             ray_workers=args.ray_workers)
+                             ray_workers=args.ray_workers, image_size=args.image_size)
     print(f"{args.out}: {manifest['samples']} samples in {len(manifest['shards'])} shards")
     return 0
 
@@ -83,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--template", default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
     gen.add_argument("--device", default="cpu")
+    gen.add_argument("--image-size", type=int, default=224, help="side of the registered depth images, px")
     gen.add_argument("--executor", choices=("local", "ray"), default="local",
                      help="ray: shards as Ray tasks (local Ray, or --ray-address for a cluster)")
     gen.add_argument("--ray-address", default=None)

@@ -20,6 +20,9 @@ from trtm_bench.cloth.templates import get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.data import schema
 from trtm_bench.data.shards import shard_name, verify_shard, write_manifest, write_shard
+from trtm_bench.render.depth import depth_image, render_heights, silhouette
+from trtm_bench.render.registration import register
+from trtm_bench.render.visibility import visibility
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +31,27 @@ def sample_seed(base_seed: int, tier: str, index: int) -> int:
     """The seed of sample `index` of `tier`: independent of shard size, batch and job layout."""
     ss = np.random.SeedSequence([int(base_seed), TIERS.index(tier), int(index)])
     return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def observe(vertices: np.ndarray, template, image_size: int) -> dict[str, np.ndarray]:
+    """The registered top-view observation of each mesh: heights, 8-bit depth, silhouette, camera
+    and vertex visibility (the per-sample image fields of the schema).
+
+    Shapes: vertices `[B, V, 3]` metres -> arrays with leading dimension B.
+    """
+    reg = register(vertices, template, image_size)
+    heights = render_heights(vertices, template.faces, reg)
+    sil = silhouette(heights)
+    camera = np.concatenate([np.asarray(reg.centre).reshape(-1, 2),
+                             np.full((len(vertices), 1), reg.pixel),
+                             np.full((len(vertices), 1), reg.camera_height)], axis=1)
+    return {
+        schema.HEIGHT: np.where(sil, heights, 0.0).astype(np.float16),
+        schema.DEPTH_U8: depth_image(heights),
+        schema.SILHOUETTE: sil,
+        schema.CAMERA: camera,
+        schema.VISIBLE: visibility(vertices, template),
+    }
 
 
 @dataclass(frozen=True)
@@ -44,6 +68,7 @@ class ShardSpec:
     step: StepParams
     device: str
     config_sha: str
+    image_size: int = 224
 
 
 def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> tuple[int, int]:
@@ -57,8 +82,12 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
     verts, acts, attempts = [], [], []
     rejected = 0
     rejections: list[dict[str, Any]] = []
+    renders: dict[str, list[np.ndarray]] = {k: [] for k in (schema.HEIGHT, schema.DEPTH_U8, schema.SILHOUETTE,
+                                                              schema.CAMERA, schema.VISIBLE)}
     for b0 in range(0, len(seeds), spec.batch):
         res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch])
+        for key, value in observe(res.vertices, tmpl, spec.image_size).items():
+            renders[key].append(value)
         verts.append(res.vertices.astype(np.float32))
         acts += [json.dumps(p) for p in res.params]
         attempts.append(res.attempts)
@@ -72,6 +101,7 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
         schema.SAMPLE_INDEX: np.array(indices, dtype=np.int64),
         schema.KEYPOINTS: tmpl.keypoints.astype(np.int64), schema.FACES: tmpl.faces.astype(np.int64),
     }
+    arrays.update({k: np.concatenate(v) for k, v in renders.items()})
     write_shard(out / shard_name(index), arrays, {"index": index, "first_sample": first, "tier": spec.tier,
                                                   "config_sha256": spec.config_sha, "rejected_draws": rejected,
                                                   "rejections": rejections})
@@ -82,7 +112,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
                   batch: int = 32, template: str = "template_square", params: ClothParams | None = None,
                   step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
                   progress: bool = True, executor: str = "local", ray_address: str | None = None,
-                  ray_workers: int | None = None) -> dict[str, Any]:
+                  ray_workers: int | None = None, image_size: int = 224) -> dict[str, Any]:
     """Simulate `count` samples of `tier` into `out/shard-*.npz`; skips shards that already verify.
 
     `job=(i, k)` makes this call produce only shards with index % k == i, so k independent jobs
@@ -104,11 +134,12 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     params = params or ClothParams()
     step = step or StepParams()
     meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
-            "count": int(count), "seed": int(seed), "shard_size": int(shard_size),
+            "count": int(count), "seed": int(seed), "shard_size": int(shard_size), "image_size": int(image_size),
             "cloth_params": params.to_dict(), "step_params": asdict(step),
             "units": {"vertices": "m", "frame": "world, z up, table at cloth_params.table_height"}}
     # Shards made under other settings are stale; the sample count only moves the last shard.
-    config = {k: meta[k] for k in ("version", "tier", "template", "seed", "shard_size", "cloth_params", "step_params")}
+    config = {k: meta[k] for k in ("version", "tier", "template", "seed", "shard_size", "image_size", "cloth_params",
+                                   "step_params")}
     config_sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     n_shards = (count + shard_size - 1) // shard_size
     for stale in sorted(out.glob("shard-*.npz")):
@@ -129,7 +160,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     bar = tqdm(total=total, desc=f"generate {tier}", unit="sample", disable=not progress)
     start = time.perf_counter()
     rejected = 0
-    spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha)
+    spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha, image_size)
     if executor == "local":
         for s in todo:
             n, r = make_shard(spec, s, out, on_batch=lambda k: bar.update(k))

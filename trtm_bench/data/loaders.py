@@ -94,9 +94,19 @@ class ShardDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, Any]:
         path, row, tier = self._index[i]
         a = self._shard(path)
+        vertices = np.ascontiguousarray(a[schema.VERTICES][row])
+        visible = np.ascontiguousarray(a[schema.VISIBLE][row])
+        kp = a[schema.KEYPOINTS]
         return {
-            schema.VERTICES: torch.from_numpy(np.ascontiguousarray(a[schema.VERTICES][row])),
-            schema.KEYPOINTS: torch.from_numpy(a[schema.KEYPOINTS]),
+            schema.VERTICES: torch.from_numpy(vertices),
+            schema.VISIBLE: torch.from_numpy(visible),
+            schema.KEYPOINTS: torch.from_numpy(kp),
+            schema.KEYPOINTS_XYZ: torch.from_numpy(vertices[kp]),
+            schema.KEYPOINTS_VISIBLE: torch.from_numpy(visible[kp]),
+            schema.HEIGHT: torch.from_numpy(a[schema.HEIGHT][row].astype(np.float32)),
+            schema.DEPTH_U8: torch.from_numpy(np.ascontiguousarray(a[schema.DEPTH_U8][row])),
+            schema.SILHOUETTE: torch.from_numpy(np.ascontiguousarray(a[schema.SILHOUETTE][row])),
+            schema.CAMERA: torch.from_numpy(np.ascontiguousarray(a[schema.CAMERA][row])),
             schema.SEED: int(a[schema.SEED][row]),
             schema.SAMPLE_INDEX: int(a[schema.SAMPLE_INDEX][row]),
             "tier": tier,

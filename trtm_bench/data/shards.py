@@ -46,7 +46,7 @@ def write_shard(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any])
     if missing:
         raise ValueError(f"write_shard {path}: missing arrays {missing}")
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    np.savez_compressed(buf, **arrays)
     data = buf.getvalue()
     atomic_write_bytes(path, data)
     side = dict(meta)
