@@ -1,0 +1,121 @@
+"""The TRTM authors' published layout (`<cloth>/{simu,real}/<split>/{:06d}.*`) as PyTorch datasets.
+
+Files per sample (the release README): `simu_depth.png` (552x552) with `simu_mesh.txt` (441 rows of
+x y z in template units), or `real_depth.png` + `real_color.png` (720x720). Depth PNGs carry three
+equal channels; like the authors' loader, every image is resized to one size (720 by default).
+Meshes are converted to metres here through `render.registration`, the toolkit's one conversion.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from trtm_bench.cloth.templates import TEMPLATES, get_template
+from trtm_bench.data import schema
+from trtm_bench.data.shards import DataError
+from trtm_bench.render.registration import template_units_to_metres
+
+KINDS = ("simu", "real")
+COLOR = "color"                  # [H, W, 3] uint8 (real only)
+NATIVE_SIZE = {"simu": 552, "real": 720}
+_NAME = re.compile(r"^(\d{6})\.(simu|real)_depth\.png$")
+
+
+def _read_png(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.array(im.convert("RGB"))
+    except Exception as exc:  # PIL raises many kinds on broken files
+        raise DataError(f"{path}: not a readable PNG ({exc})") from exc
+
+
+def _resize(image: np.ndarray, size: int) -> np.ndarray:
+    from PIL import Image
+
+    if image.shape[0] == size and image.shape[1] == size:
+        return image
+    return np.array(Image.fromarray(image).resize((size, size), Image.BILINEAR))
+
+
+def read_mesh(path: str | Path, n_vertices: int = 441) -> np.ndarray:
+    """A release mesh file, template units: `[n_vertices, 3]` float64; errors name the file."""
+    path = Path(path)
+    try:
+        values = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: not a text table of floats ({exc})") from exc
+    if values.shape != (n_vertices, 3):
+        raise DataError(f"{path}: {values.shape[0]} rows x {values.shape[1] if values.ndim == 2 else 0} columns, "
+                        f"expected {n_vertices} rows of x y z")
+    if not np.isfinite(values).all():
+        raise DataError(f"{path}: non-finite coordinates")
+    return values
+
+
+class ReleaseDataset(Dataset):
+    """One cloth, kind and split of the authors' release.
+
+    Samples are dicts: `depth_u8` `[S, S]` uint8 (background 255), `silhouette` `[S, S]` bool, and
+    `vertices` `[441, 3]` metres (image-centred frame, z up; simu only) or `color` `[S, S, 3]` uint8
+    (real only), plus `sample_index` and `cloth`.
+    """
+
+    def __init__(self, root: str | Path, cloth: str = "template_square", kind: str = "simu",
+                 split: str = "test", image_size: int = 720) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
+        if cloth not in TEMPLATES:
+            raise ValueError(f"cloth: expected one of {sorted(TEMPLATES)}, got {cloth!r}")
+        self.folder = Path(root) / cloth / kind / split
+        if not self.folder.is_dir():
+            raise DataError(f"{self.folder}: no such folder (expected <root>/<cloth>/{kind}/{split})")
+        self.cloth, self.kind, self.image_size = cloth, kind, int(image_size)
+        self.template = get_template("template_square") if kind == "simu" else get_template(cloth)
+        self.indices = sorted(int(m.group(1)) for p in self.folder.iterdir()
+                              if (m := _NAME.match(p.name)) and m.group(2) == kind)
+        if not self.indices:
+            raise DataError(f"{self.folder}: no {{:06d}}.{kind}_depth.png files")
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def _path(self, index: int, suffix: str) -> Path:
+        return self.folder / f"{index:06d}.{self.kind}_{suffix}"
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        index = self.indices[i]
+        path = self._path(index, "depth.png")
+        rgb = _read_png(path)
+        native = NATIVE_SIZE[self.kind]
+        if rgb.shape[:2] != (native, native):
+            raise DataError(f"{path}: image is {rgb.shape[1]}x{rgb.shape[0]}, expected {native}x{native}")
+        if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
+            raise DataError(f"{path}: depth channels differ, expected three equal channels")
+        depth = _resize(np.ascontiguousarray(rgb[..., 0]), self.image_size)
+        out: dict[str, Any] = {schema.DEPTH_U8: torch.from_numpy(np.ascontiguousarray(depth)),
+                               schema.SILHOUETTE: torch.from_numpy(depth != 255),
+                               schema.SAMPLE_INDEX: index, "cloth": self.cloth}
+        if self.kind == "simu":
+            mesh = read_mesh(self._path(index, "mesh.txt"), self.template.n_vertices)
+            out[schema.VERTICES] = torch.from_numpy(template_units_to_metres(mesh, self.template))
+        else:
+            cpath = self._path(index, "color.png")
+            color = _read_png(cpath)
+            if color.shape[:2] != (native, native):
+                raise DataError(f"{cpath}: image is {color.shape[1]}x{color.shape[0]}, expected {native}x{native}")
+            out[COLOR] = torch.from_numpy(np.ascontiguousarray(_resize(color, self.image_size)))
+        return out
+
+
+def load_trtm_release(root: str | Path, cloth: str = "template_square", kind: str = "simu",
+                      split: str = "test", image_size: int = 720) -> ReleaseDataset:
+    """The authors' published samples of one cloth as a PyTorch Dataset (see `ReleaseDataset`)."""
+    return ReleaseDataset(root, cloth, kind, split, image_size)
