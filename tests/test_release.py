@@ -71,3 +71,22 @@ def test_bad_release_files_are_named(tmp_path):
     (tmp_path / "e.txt").write_text("1 2\n3 4\n")
     with pytest.raises(DataError, match="expected 441 rows"):
         read_mesh(tmp_path / "e.txt")
+
+
+def test_export_round_trips_through_the_release_loader(tmp_path):
+    from trtm_bench.cli import main
+    from trtm_bench.data.generate import generate_tier
+    from trtm_bench.data.loaders import load_dataset
+    from trtm_bench.render.registration import register
+    from trtm_bench.cloth.templates import square
+
+    generate_tier("drop", 2, tmp_path / "set" / "drop", shard_size=2, batch=2, progress=False, image_size=32)
+    assert main(["export", "--format", "trtm", str(tmp_path / "set"), str(tmp_path / "out"), "--split", "test"]) == 0
+    ours = load_dataset(tmp_path / "set")
+    theirs = load_trtm_release(tmp_path / "out", "template_square", "simu", "test", image_size=552)
+    assert len(theirs) == 2
+    x = ours[1][schema.VERTICES].numpy().astype(np.float64)
+    reg = register(x, square(), 552)
+    expected = reg.to_frame(x)
+    assert np.abs(theirs[1][schema.VERTICES].numpy() - expected).max() < 1e-6
+    assert theirs[1][schema.SILHOUETTE].any()

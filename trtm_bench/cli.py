@@ -67,6 +67,14 @@ def cmd_bench_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from trtm_bench.data.export import export_trtm
+
+    n = export_trtm(args.src, args.out, cloth=args.cloth, split=args.split, image_size=args.image_size)
+    print(f"{args.out}: {n} samples in the authors' layout")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -89,6 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--ray-address", default=None)
     gen.add_argument("--ray-workers", type=int, default=None, help="CPUs of a local Ray (default: all)")
     gen.set_defaults(func=cmd_generate)
+
+    exp = sub.add_parser("export", help="write generated samples in another layout")
+    exp.add_argument("--format", choices=("trtm",), default="trtm", help="trtm: the authors' release layout")
+    exp.add_argument("src", help="a generated tier folder or a folder of tiers")
+    exp.add_argument("out")
+    exp.add_argument("--cloth", default="template_square")
+    exp.add_argument("--split", default="train")
+    exp.add_argument("--image-size", type=int, default=552)
+    exp.set_defaults(func=cmd_export)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
