@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from trtm_bench.bench.episodes import drop_episode
+from trtm_bench.bench.episodes import drop_episode, fold_episode
 from trtm_bench.cloth.health import count_crossings
 from trtm_bench.cloth.params import StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
@@ -26,7 +26,9 @@ def test_torch_path_matches_kernel_without_contact(small_square, device):
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_torch_path_agrees_with_kernel_in_contact(small_square, device):
-    ep = drop_episode(small_square, height=0.2, hold_s=0.2, settle_s=0.3)
+    # A guided fold, not a free crumple: contact order must not change the outcome of a
+    # well-posed episode (a drop is chaotic, and any two solvers part ways there).
+    ep = fold_episode(small_square, move_s=0.6, settle_s=0.3)
     kernel = ClothSimulator(small_square).run(ep.initial_vertices[None], ep.trajectory)
     sliced = ClothSimulator(small_square, device=device, backend="torch").run(ep.initial_vertices[None], ep.trajectory)
     # contacts are solved in another order (Jacobi vs Gauss-Seidel): same physics, not the same bits

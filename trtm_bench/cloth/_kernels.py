@@ -381,6 +381,35 @@ def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
         _project_distance(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch)
 
 
+@njit(error_model="numpy")
+def _smooth_velocities(vel, tmp, inv_w, layers, rows, cols, zeta):
+    # Internal (material) damping: pull each vertex's velocity towards the mean of its grid
+    # neighbours. Uniform motion is untouched, so falling and sliding are not slowed; deformation
+    # modes (flapping loops, ridge jitter) decay at about `zeta` per frame.
+    n_grid = rows * cols
+    for l in range(layers):
+        for r in range(rows):
+            for c in range(cols):
+                i = l * n_grid + r * cols + c
+                n = 0
+                s0 = 0.0; s1 = 0.0; s2 = 0.0
+                if c > 0:
+                    s0 += vel[i - 1, 0]; s1 += vel[i - 1, 1]; s2 += vel[i - 1, 2]; n += 1
+                if c < cols - 1:
+                    s0 += vel[i + 1, 0]; s1 += vel[i + 1, 1]; s2 += vel[i + 1, 2]; n += 1
+                if r > 0:
+                    s0 += vel[i - cols, 0]; s1 += vel[i - cols, 1]; s2 += vel[i - cols, 2]; n += 1
+                if r < rows - 1:
+                    s0 += vel[i + cols, 0]; s1 += vel[i + cols, 1]; s2 += vel[i + cols, 2]; n += 1
+                if inv_w[i] > 0.0:
+                    tmp[i, 0] = vel[i, 0] + zeta * (s0 / n - vel[i, 0])
+                    tmp[i, 1] = vel[i, 1] + zeta * (s1 / n - vel[i, 1])
+                    tmp[i, 2] = vel[i, 2] + zeta * (s2 / n - vel[i, 2])
+                else:
+                    tmp[i, 0] = vel[i, 0]; tmp[i, 1] = vel[i, 1]; tmp[i, 2] = vel[i, 2]
+    vel[:, :] = tmp
+
+
 @njit(inline="always", error_model="numpy")
 def _long_range_attach(x, inv_w, rest, anchor, n_grid):
     # Long-range attachments (Kim et al. 2012): no vertex of the held layer may be farther from
@@ -403,7 +432,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               faces, vert_tris, stitches, seam_vertex,
               grip_pos, grip_active, grip_verts, prog_len, settle_frames,
               frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
-              damping, drag_factor, gravity, thickness, margin, friction, self_friction,
+              damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
               table_z, self_collision, settle_dist, settle_window, strain_limit,
               out_frames, out_status, out_contacts):
     """Simulate every cloth of the batch through its gripper programme, in place.
@@ -445,6 +474,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         vel = v_all[b]
         xprev = np.empty_like(x)
         x_check = x.copy()
+        vel_tmp = np.empty_like(vel)
         inv_w = inv_mass.copy()
         normals = np.zeros_like(x)
         offsets = np.zeros((n_g, n_k, 3))
@@ -563,6 +593,8 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                 for i in range(n_v):
                     for d in range(3):
                         vel[i, d] = (x[i, d] - xprev[i, d]) * inv_h
+            if internal_damping > 0.0:
+                _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
             frame += 1
             # Health and rest, once a frame.
             vmax2 = 0.0

@@ -29,6 +29,9 @@ class ClothParams:
         bend_rigidity_warp: bending rigidity along grid rows (x), N*m.
         bend_rigidity_weft: bending rigidity along grid columns (y), N*m.
         damping: isotropic velocity damping, 1/s.
+        internal_damping: material damping of relative motion between neighbouring vertices, 1/s
+            (velocities relax towards their grid neighbours' mean at this rate; uniform motion is
+            not damped).
         air_drag: drag coefficient C_d of the cloth surface moving along its normal (dimensionless);
             the force per area is 0.5 * rho_air * C_d * |v_n| v_n.
         thickness: cloth thickness, m; layers keep this distance and the mid-surface rests at
@@ -45,6 +48,7 @@ class ClothParams:
     bend_rigidity_warp: float = 4.0e-5
     bend_rigidity_weft: float = 4.0e-5
     damping: float = 1.0
+    internal_damping: float = 20.0
     air_drag: float = 1.0
     thickness: float = 0.005
     friction: float = 0.6
@@ -61,7 +65,7 @@ class ClothParams:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"ClothParams.{name}: expected > 0, got {getattr(self, name)!r}")
-        non_negative = ("bend_rigidity_warp", "bend_rigidity_weft", "damping", "air_drag", "friction",
+        non_negative = ("bend_rigidity_warp", "bend_rigidity_weft", "damping", "internal_damping", "air_drag", "friction",
                         "self_friction")
         for name in non_negative:
             if getattr(self, name) < 0:

@@ -163,7 +163,7 @@ class ClothSimulator:
             trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
             s.frame_dt, int(s.substeps), k["stretch"], k["shear"], k["bend_warp"], k["bend_weft"],
             k["stitch"], t.layer_gap,
-            p.damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
+            p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
             p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
             bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
             frames, status, contacts)

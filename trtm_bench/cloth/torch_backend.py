@@ -267,6 +267,9 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
             f = torch.where(below & (tl > 0), f, torch.zeros_like(f))
             x[..., :2] = x[..., :2] - f[..., None] * tang
             vel = (x - xprev) / h
+        if p.internal_damping > 0:
+            vel = _smooth_velocities(vel.view(B, L, R, C, 3), w.view(B, L, R, C),
+                                     min(1.0, p.internal_damping * st.frame_dt)).reshape(B, V, 3)
         # Cloths that have finished keep their state.
         x = torch.where(running[:, None, None], x, x_frame)
         vel = torch.where(running[:, None, None], vel, v_frame)
@@ -300,6 +303,22 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
             x_check = torch.where(again[:, None, None], x, x_check)
     return SimResult(x.cpu().numpy().astype(np.float64), vel.cpu().numpy().astype(np.float64),
                      frames.cpu().numpy(), status.cpu().numpy(), contacts.cpu().numpy())
+
+
+def _smooth_velocities(vg, wg, zeta):
+    """The kernel's internal damping: velocities relax towards their 4 grid neighbours' mean.
+
+    Shapes: vg `[B, L, R, C, 3]`, wg `[B, L, R, C]` -> `[B, L, R, C, 3]`.
+    """
+    s = torch.zeros_like(vg)
+    n = torch.zeros_like(vg[..., :1])
+    one = torch.ones_like(n)
+    s[:, :, :, 1:] += vg[:, :, :, :-1]; n[:, :, :, 1:] += one[:, :, :, :-1]
+    s[:, :, :, :-1] += vg[:, :, :, 1:]; n[:, :, :, :-1] += one[:, :, :, 1:]
+    s[:, :, 1:] += vg[:, :, :-1]; n[:, :, 1:] += one[:, :, :-1]
+    s[:, :, :-1] += vg[:, :, 1:]; n[:, :, :-1] += one[:, :, 1:]
+    out = vg + zeta * (s / n - vg)
+    return torch.where((wg > 0)[..., None], out, vg)
 
 
 def _vertex_normals(xg):
