@@ -21,6 +21,19 @@ STATUS_EXPLODED = 2
 
 
 @njit(inline="always", error_model="numpy")
+def _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2):
+    # Move i along +d and j along -d, each by its inverse mass times s.
+    wi = inv_w[i] * s
+    wj = inv_w[j] * s
+    x[i, 0] += wi * dx0
+    x[i, 1] += wi * dx1
+    x[i, 2] += wi * dx2
+    x[j, 0] -= wj * dx0
+    x[j, 1] -= wj * dx1
+    x[j, 2] -= wj * dx2
+
+
+@njit(inline="always", error_model="numpy")
 def _project_distance(x, inv_w, i, j, rest, alpha_t):
     dx0 = x[i, 0] - x[j, 0]
     dx1 = x[i, 1] - x[j, 1]
@@ -31,14 +44,7 @@ def _project_distance(x, inv_w, i, j, rest, alpha_t):
         return
     lam = -(length - rest) / (wsum + alpha_t)
     s = lam / length
-    wi = inv_w[i] * s
-    wj = inv_w[j] * s
-    x[i, 0] += wi * dx0
-    x[i, 1] += wi * dx1
-    x[i, 2] += wi * dx2
-    x[j, 0] -= wj * dx0
-    x[j, 1] -= wj * dx1
-    x[j, 2] -= wj * dx2
+    _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2)
 
 
 @njit(inline="always", error_model="numpy")
@@ -69,14 +75,7 @@ def _project_min_distance(x, inv_w, i, j, dmin):
     if length < 1e-12 or wsum == 0.0:
         return
     s = (dmin - length) / (wsum * length)
-    wi = inv_w[i] * s
-    wj = inv_w[j] * s
-    x[i, 0] += wi * dx0
-    x[i, 1] += wi * dx1
-    x[i, 2] += wi * dx2
-    x[j, 0] -= wj * dx0
-    x[j, 1] -= wj * dx1
-    x[j, 2] -= wj * dx2
+    _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2)
 
 
 @njit(inline="always", error_model="numpy")
