@@ -7,9 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trtm_bench.cloth.templates import ClothTemplate
-from trtm_bench.cloth.trajectory import GripperTrajectory, smooth_path
-
-FRAME_DT = 1.0 / 240.0
+from trtm_bench.cloth.trajectory import FRAME_DT, GripperTrajectory, smooth_path
 
 
 @dataclass

@@ -15,9 +15,7 @@ from typing import Any
 import numpy as np
 
 from trtm_bench.cloth.templates import ClothTemplate
-from trtm_bench.cloth.trajectory import GripperTrajectory, smooth_path
-
-FRAME_DT = 1.0 / 240.0
+from trtm_bench.cloth.trajectory import FRAME_DT, GripperTrajectory, smooth_path
 
 
 def grasp_set(vertices: np.ndarray, template: ClothTemplate, pick_xy: np.ndarray,

@@ -9,6 +9,8 @@ from typing import Any
 
 import yaml
 
+from trtm_bench.cloth.trajectory import FRAME_DT
+
 GRAVITY_M_S2 = 9.81
 AIR_DENSITY_KG_M3 = 1.204
 
@@ -116,7 +118,7 @@ class StepParams:
         self_collision: whether to resolve cloth-cloth contact.
     """
 
-    frame_dt: float = 1.0 / 240.0
+    frame_dt: float = FRAME_DT
     substeps: int = 8
     collision_margin: float = 0.012
     self_collision: bool = True

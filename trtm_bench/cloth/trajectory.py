@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The frame rate at which gripper programmes are sampled (and the simulator's default frame).
+FRAME_DT = 1.0 / 240.0
+
 
 @dataclass
 class GripperTrajectory:
@@ -28,7 +31,7 @@ class GripperTrajectory:
     positions: np.ndarray
     active: np.ndarray
     vertices: np.ndarray
-    frame_dt: float = 1.0 / 240.0
+    frame_dt: float = FRAME_DT
     settle_frames: int | np.ndarray = 0
     lengths: np.ndarray | None = None
 
