@@ -8,7 +8,7 @@ Keeping the grid structure lets the simulator solve springs by slicing instead o
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np

@@ -130,7 +130,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
         raise ValueError(f"shard job {job_i}/{job_k}: expected 0 <= I < K")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tmpl = get_template(template)
+    get_template(template)  # an unknown template fails here, before any work
     params = params or ClothParams()
     step = step or StepParams()
     meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
