@@ -33,3 +33,15 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     assert report["render_ms_per_image"] > 0
     assert report["projected_hours"]["paper"] > report["projected_hours"]["smoke"] > 0
     assert "profile paper" in format_table(report)
+
+
+def test_bench_model_reports_each_config(monkeypatch):
+    import trtm_bench.bench.model as bm
+    from trtm_bench.model.gnn import GNNConfig
+
+    monkeypatch.setitem(bm.CONFIGS, "tiny", GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16,
+                                                      encoder_hidden=16, decoder_hidden=16, steps=2))
+    report = bm.run_bench(configs=("tiny",), batches=(1, 2), reps=2)
+    e = report["configs"]["tiny"]
+    assert e["forward_ms_per_image_b1"] > 0 and e["forward_ms_per_image_b2"] > 0 and e["train_samples_per_s"] > 0
+    assert "tiny" in bm.format_table(report)

@@ -75,6 +75,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_model(args: argparse.Namespace) -> int:
+    from trtm_bench.bench.model import format_table, run_bench
+    from trtm_bench.io import atomic_write_json
+
+    report = run_bench(configs=args.configs, batches=args.batch, reps=args.reps, device=args.device)
+    if args.json:
+        atomic_write_json(args.json, report)
+    print(format_table(report))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -125,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
     b_gen.add_argument("--image-size", type=int, default=224)
     b_gen.add_argument("--device", default="cpu")
     b_gen.set_defaults(func=cmd_bench_generate)
+    b_mod = bench_sub.add_parser("model", help="reconstruction ms per image and training samples/s")
+    b_mod.add_argument("--json", help="write the full report here")
+    b_mod.add_argument("--configs", type=_words, default=("cpu", "paper"))
+    b_mod.add_argument("--batch", type=_ints, default=(1, 32))
+    b_mod.add_argument("--reps", type=int, default=5)
+    b_mod.add_argument("--device", default="cpu")
+    b_mod.set_defaults(func=cmd_bench_model)
     return parser
 
 
