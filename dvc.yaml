@@ -27,3 +27,28 @@ stages:
     plots:
       - reports/dataset_samples.png:
           cache: false
+  train:
+    cmd: python stages/train.py
+    deps:
+      - stages/train.py
+      - trtm_bench/model
+      - trtm_bench/bench/model.py
+      - data/synthetic/drag
+      - data/synthetic/fold
+      - data/synthetic/drop
+    params:
+      - base
+      - profiles
+      - train
+    outs:
+      # persist: a killed run resumes from its last epoch
+      - data/models/reconstruction:
+          persist: true
+    metrics:
+      - reports/train_metrics.json:
+          cache: false
+    plots:
+      - reports/train_history.csv:
+          cache: false
+          x: epoch
+          y: val_vertex_l1

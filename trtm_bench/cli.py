@@ -86,6 +86,17 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.train import TrainConfig, train
+
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch, lr=args.lr, seed=args.seed,
+                      augment=not args.no_train_aug)
+    metrics = train(args.data, args.out, CONFIGS[args.profile], cfg)
+    print(f"{args.out}: epoch {metrics.get('epoch')}, best val vertex L1 {metrics.get('best_val_vertex_l1'):.4f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -117,6 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--split", default="train")
     exp.add_argument("--image-size", type=int, default=552)
     exp.set_defaults(func=cmd_export)
+
+    tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)")
+    tr.add_argument("--data", default="data/synthetic")
+    tr.add_argument("--out", default="data/models/reconstruction")
+    tr.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
+    tr.add_argument("--epochs", type=int, default=30)
+    tr.add_argument("--batch", type=int, default=32)
+    tr.add_argument("--lr", type=float, default=1e-4)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--no-train-aug", action="store_true")
+    tr.set_defaults(func=cmd_train)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)

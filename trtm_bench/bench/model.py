@@ -15,6 +15,9 @@ from trtm_bench.model.gnn import GNNConfig, TemplateGNN
 CONFIGS = {
     "paper": GNNConfig(),
     "cpu": GNNConfig(backbone_depth=18, image_size=128, width=64, encoder_hidden=128, steps=8),
+    # For smoke runs and tests: trains in seconds, learns little.
+    "tiny": GNNConfig(backbone_depth=18, backbone_width=8, image_size=64, width=16, encoder_hidden=32,
+                      decoder_hidden=32, steps=2),
 }
 
 

@@ -1,0 +1,47 @@
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from trtm_bench.data.generate import generate_tier
+from trtm_bench.model.gnn import GNNConfig
+from trtm_bench.model.train import CheckpointError, TrainConfig, load_checkpoint, train
+
+TINY = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16, encoder_hidden=16,
+                 decoder_hidden=16, steps=2)
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("set")
+    generate_tier("drag", 8, root / "drag", shard_size=8, batch=8, progress=False, image_size=32)
+    return root
+
+
+def test_training_lowers_the_loss_and_resumes(tiny_set, tmp_path):
+    cfg = TrainConfig(epochs=2, batch_size=4, lr=3e-3, augment=False)
+    m = train(tiny_set, tmp_path, TINY, cfg, progress=False)
+    assert m["epoch"] == 1
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    assert len(rows) == 3
+    first, second = (float(r.split(",")[1]) for r in rows[1:])
+    assert second < first
+    # resume: a longer run continues from epoch 2, keeping the two epochs already done
+    m = train(tiny_set, tmp_path, TINY, TrainConfig(epochs=3, batch_size=4, lr=3e-3, augment=False), progress=False)
+    assert m["epoch"] == 2 and len((tmp_path / "history.csv").read_text().splitlines()) == 4
+    assert json.loads((tmp_path / "metrics.json").read_text())["best_val_vertex_l1"] > 0
+
+
+def test_checkpoints_load_safely_and_check_the_config(tiny_set, tmp_path):
+    train(tiny_set, tmp_path, TINY, TrainConfig(epochs=1, batch_size=4), progress=False)
+    ck = load_checkpoint(tmp_path / "last.pt", TINY)
+    assert ck["epoch"] == 0
+    other = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=8, encoder_hidden=16,
+                      decoder_hidden=16, steps=2)
+    with pytest.raises(CheckpointError, match="model_config"):
+        load_checkpoint(tmp_path / "last.pt", other)
+    truncated = tmp_path / "cut.pt"
+    truncated.write_bytes((tmp_path / "last.pt").read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="cut.pt"):
+        load_checkpoint(truncated)

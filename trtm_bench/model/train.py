@@ -1,0 +1,183 @@
+"""Training of the reconstruction GNN on generated shards: seeded, checkpointed every epoch, resumable."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from trtm_bench.cloth.templates import square
+from trtm_bench.data import schema
+from trtm_bench.data.loaders import collate, load_dataset
+from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from trtm_bench.model.gnn import GNNConfig, TemplateGNN
+from trtm_bench.model.losses import keypoint_loss, vertex_loss
+from trtm_bench.model.symmetry import reindex_to_closest_rotation
+from trtm_bench.render.registration import metres_to_template_units
+
+log = logging.getLogger(__name__)
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings (defaults: the authors' released training, Adam 1e-4, batch 32).
+
+    keypoint_weight: weight of the keypoint L1 next to the vertex L1 (0.1 as released).
+    """
+
+    epochs: int = 200
+    batch_size: int = 32
+    lr: float = 1e-4
+    lr_decay_every: int = 100
+    keypoint_weight: float = 0.1
+    seed: int = 0
+    augment: bool = True
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable, truncated or from another model config."""
+
+
+def batch_to_tensors(batch: dict[str, Any], image_size: int, template) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network input and target of a collated batch: depth `[B, 1, S, S]` in [0, 1] and vertices in
+    template units in the registered image-centred frame, re-indexed to the closest grid rotation.
+
+    Shapes: -> image `[B, 1, S, S]`, target `[B, V, 3]`.
+    """
+    img = batch[schema.DEPTH_U8].float().unsqueeze(1) / 255.0
+    if img.shape[-1] != image_size:
+        img = F.interpolate(img, size=(image_size, image_size), mode="bilinear", align_corners=False)
+    verts = batch[schema.VERTICES].double().clone()
+    verts[..., :2] -= batch[schema.CAMERA][:, None, :2].double()
+    target = torch.from_numpy(metres_to_template_units(verts.numpy(), template)).float()
+    rest = torch.from_numpy(metres_to_template_units(template.vertices_rest, template)).float()
+    target, _ = reindex_to_closest_rotation(target, rest)
+    return img, target
+
+
+def _augment(img: torch.Tensor, target: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    # With p = 0.5 a quarter turn of image and mesh (as released), then re-index the mesh again.
+    k = int(torch.randint(0, 4, (1,), generator=gen)) if torch.rand(1, generator=gen) < 0.5 else 0
+    if k == 0:
+        return img, target
+    img = torch.rot90(img, k, dims=(-2, -1))
+    c, s = math.cos(k * math.pi / 2), math.sin(k * math.pi / 2)
+    rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=target.dtype)
+    return img, target @ rot.T
+
+
+def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig) -> None:
+    """Write a checkpoint atomically (a killed run keeps the previous one)."""
+    buf = io.BytesIO()
+    torch.save({"version": CHECKPOINT_VERSION, "model_config": asdict(cfg), "epoch": epoch, "best_val": best,
+                "model": model.state_dict(), "optimizer": opt.state_dict()}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path, cfg: GNNConfig | None = None) -> dict[str, Any]:
+    """Load a checkpoint safely (`weights_only=True`); errors name the file and what is wrong."""
+    path = Path(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, not a torch file, unsafe content
+        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from exc
+    if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: expected a checkpoint of version {CHECKPOINT_VERSION}")
+    if cfg is not None and ck.get("model_config") != asdict(cfg):
+        raise CheckpointError(f"{path}: model_config {ck.get('model_config')} differs from the requested {asdict(cfg)}")
+    return ck
+
+
+def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
+          train_cfg: TrainConfig = TrainConfig(), progress: bool = True) -> dict[str, Any]:
+    """Train on the `train` split of `data`, validate on `val`; writes `last.pt`, `best.pt`,
+    `metrics.json` and `history.csv` under `out`, resuming from `last.pt` when it exists.
+    Returns the final metrics."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(train_cfg.seed)
+    template = square()
+    train_ds = load_dataset(data, split="train")
+    val_ds = load_dataset(data, split="val")
+    if len(val_ds) == 0:
+        val_ds = train_ds
+    model = TemplateGNN(model_cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    keypoints = torch.as_tensor(template.keypoints)
+    start_epoch, best = 0, math.inf
+    history: list[dict[str, float]] = []
+    last = out / "last.pt"
+    if last.exists():
+        ck = load_checkpoint(last, model_cfg)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        start_epoch, best = int(ck["epoch"]) + 1, float(ck["best_val"])
+        if (out / "history.csv").exists():
+            with open(out / "history.csv") as fh:
+                history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)][:start_epoch]
+        log.info("resuming from %s at epoch %d", last, start_epoch)
+    for group in opt.param_groups:
+        group.setdefault("initial_lr", train_cfg.lr)
+    # x0.1 every lr_decay_every epochs, continued where a resumed run left off.
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=train_cfg.lr_decay_every, gamma=0.1,
+                                            last_epoch=start_epoch - 1)
+    for epoch in range(start_epoch, train_cfg.epochs):
+        gen = torch.Generator().manual_seed(train_cfg.seed * 1_000_003 + epoch)
+        loader = DataLoader(train_ds, batch_size=train_cfg.batch_size, shuffle=True, generator=gen,
+                            collate_fn=collate)
+        model.train()
+        total, n = 0.0, 0
+        bar = tqdm(loader, desc=f"train epoch {epoch}", unit="batch", disable=not progress)
+        for batch in bar:
+            img, target = batch_to_tensors(batch, model_cfg.image_size, template)
+            if train_cfg.augment:
+                img, target = _augment(img, target, gen)
+                target, _ = reindex_to_closest_rotation(
+                    target, torch.from_numpy(metres_to_template_units(template.vertices_rest, template)).float())
+            pred = model(img)
+            loss = vertex_loss(pred, target) + train_cfg.keypoint_weight * keypoint_loss(pred, target, keypoints)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(img)
+            n += len(img)
+            bar.set_postfix(loss=total / n)
+        sched.step()
+        val = evaluate(model, val_ds, model_cfg, template, train_cfg.batch_size)
+        row = {"epoch": float(epoch), "train_loss": total / max(n, 1), **val}
+        history.append(row)
+        if val["val_vertex_l1"] < best:
+            best = val["val_vertex_l1"]
+            save_checkpoint(out / "best.pt", model, opt, epoch, best, model_cfg)
+        save_checkpoint(last, model, opt, epoch, best, model_cfg)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(row))
+        writer.writeheader()
+        writer.writerows(history)
+        atomic_write_text(out / "history.csv", text.getvalue())
+        atomic_write_json(out / "metrics.json", {"epoch": epoch, "best_val_vertex_l1": best, **row,
+                                                 "val_vertex_mm": row["val_vertex_l1"] / 3 * 1000 * template.longest_edge / 2})
+    return json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+
+
+@torch.no_grad()
+def evaluate(model: TemplateGNN, ds, model_cfg: GNNConfig, template, batch_size: int = 32) -> dict[str, float]:
+    """Mean vertex L1 (Eq. 9, template units, summed over xyz) on a dataset."""
+    model.eval()
+    total, n = 0.0, 0
+    for batch in DataLoader(ds, batch_size=batch_size, collate_fn=collate):
+        img, target = batch_to_tensors(batch, model_cfg.image_size, template)
+        total += float(vertex_loss(model(img), target)) * len(img)
+        n += len(img)
+    return {"val_vertex_l1": total / max(n, 1)}
