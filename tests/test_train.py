@@ -2,6 +2,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pytest
 
 from trtm_bench.data.generate import generate_tier
@@ -45,3 +47,26 @@ def test_checkpoints_load_safely_and_check_the_config(tiny_set, tmp_path):
     truncated.write_bytes((tmp_path / "last.pt").read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="cut.pt"):
         load_checkpoint(truncated)
+
+
+def test_reconstruct_the_authors_release_images(tiny_set, tmp_path):
+    from pathlib import Path
+
+    from trtm_bench.cli import main
+
+    release = Path(__file__).resolve().parents[2] / "shared" / "trtm_release" / "template_square" / "real" / "test"
+    train(tiny_set, tmp_path / "model", TINY, TrainConfig(epochs=1, batch_size=4), progress=False)
+    if release.is_dir():
+        src = release / "000000.real_depth.png"
+    else:  # no release here: reconstruct one of our own renders
+        from PIL import Image
+
+        from trtm_bench.data.loaders import load_dataset
+        src = tmp_path / "000000.simu_depth.png"
+        Image.fromarray(load_dataset(tiny_set)[0]["depth_u8"].numpy()).save(src)
+    assert main(["reconstruct", str(src), "--checkpoint", str(tmp_path / "model" / "last.pt"),
+                 "--out", str(tmp_path / "rec"), "--no-test-aug"]) == 0
+    rows = (tmp_path / "rec" / "000000.real.txt" if release.is_dir() else tmp_path / "rec" / "000000.simu.txt")
+    values = np.loadtxt(rows)
+    assert values.shape == (441, 4) and set(np.unique(values[:, 3])) <= {0.0, 1.0}
+    assert any(p.suffix == ".obj" for p in (tmp_path / "rec").iterdir())

@@ -97,6 +97,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    from trtm_bench.model.reconstruct import reconstruct
+
+    n = reconstruct(args.input, args.checkpoint, args.out, test_rotations=1 if args.no_test_aug else 8)
+    print(f"{args.out}: {n} meshes")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -139,6 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--no-train-aug", action="store_true")
     tr.set_defaults(func=cmd_train)
+
+    rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")
+    rec.add_argument("input")
+    rec.add_argument("--checkpoint", required=True)
+    rec.add_argument("--out", required=True)
+    rec.add_argument("--no-test-aug", action="store_true", help="no 8-rotation test-time selection")
+    rec.set_defaults(func=cmd_reconstruct)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
