@@ -21,16 +21,23 @@ def _words(text: str) -> tuple[str, ...]:
     return tuple(v for v in text.split(",") if v)
 
 
-def cmd_bench_sim(args: argparse.Namespace) -> int:
-    from trtm_bench.bench.sim import format_table, run_bench
+def _bench(args: argparse.Namespace, module: str, **kwargs) -> int:
+    """Run `trtm_bench.bench.<module>.run_bench`, write its JSON report, print its table."""
+    import importlib
+
     from trtm_bench.io import atomic_write_json
 
-    report = run_bench(batches=args.batch, episodes=args.episodes, peers=args.peers,
-                       blender_python=args.blender_python, device=args.device)
+    bench = importlib.import_module(f"trtm_bench.bench.{module}")
+    report = bench.run_bench(**kwargs)
     if args.json:
         atomic_write_json(args.json, report)
-    print(format_table(report))
+    print(bench.format_table(report))
     return 0
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    return _bench(args, "sim", batches=args.batch, episodes=args.episodes, peers=args.peers,
+                  blender_python=args.blender_python, device=args.device)
 
 
 def _job(text: str) -> tuple[int, int]:
@@ -57,14 +64,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_generate(args: argparse.Namespace) -> int:
-    from trtm_bench.bench.generate import format_table, run_bench
-    from trtm_bench.io import atomic_write_json
-
-    report = run_bench(batch=args.batch, samples=args.samples, image_size=args.image_size, device=args.device)
-    if args.json:
-        atomic_write_json(args.json, report)
-    print(format_table(report))
-    return 0
+    return _bench(args, "generate", batch=args.batch, samples=args.samples, image_size=args.image_size,
+                  device=args.device)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -76,14 +77,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_model(args: argparse.Namespace) -> int:
-    from trtm_bench.bench.model import format_table, run_bench
-    from trtm_bench.io import atomic_write_json
-
-    report = run_bench(configs=args.configs, batches=args.batch, reps=args.reps, device=args.device)
-    if args.json:
-        atomic_write_json(args.json, report)
-    print(format_table(report))
-    return 0
+    return _bench(args, "model", configs=args.configs, batches=args.batch, reps=args.reps, device=args.device)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
