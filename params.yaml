@@ -19,3 +19,4 @@ train:
   lr_decay_every: 100
   keypoint_weight: 0.1   # L1(vertices) + 0.1 L1(keypoints), the authors' released loss
   augment: true
+  noise: two_scale       # the authors' training noise on cloth pixels (render/sensor.py); null for none

@@ -24,7 +24,7 @@ def main() -> None:
         raise SystemExit(f"params.yaml: missing field {exc} (expected base.profile, profiles.<name>.model, train)")
     cfg = TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]), lr=float(tr["lr"]),
                       lr_decay_every=int(tr["lr_decay_every"]), keypoint_weight=float(tr["keypoint_weight"]),
-                      seed=int(base["seed"]), augment=bool(tr["augment"]))
+                      seed=int(base["seed"]), augment=bool(tr["augment"]), noise=tr.get("noise"))
     out = Path("data/models/reconstruction")
     train("data/synthetic", out, model_cfg, cfg)
     Path("reports").mkdir(exist_ok=True)

@@ -22,7 +22,7 @@ def tiny_set(tmp_path_factory):
 
 
 def test_training_lowers_the_loss_and_resumes(tiny_set, tmp_path):
-    cfg = TrainConfig(epochs=2, batch_size=4, lr=3e-3, augment=False)
+    cfg = TrainConfig(epochs=2, batch_size=4, lr=3e-3, augment=False, noise=None)
     m = train(tiny_set, tmp_path, TINY, cfg, progress=False)
     assert m["epoch"] == 1
     rows = (tmp_path / "history.csv").read_text().splitlines()
@@ -30,7 +30,8 @@ def test_training_lowers_the_loss_and_resumes(tiny_set, tmp_path):
     first, second = (float(r.split(",")[1]) for r in rows[1:])
     assert second < first
     # resume: a longer run continues from epoch 2, keeping the two epochs already done
-    m = train(tiny_set, tmp_path, TINY, TrainConfig(epochs=3, batch_size=4, lr=3e-3, augment=False), progress=False)
+    m = train(tiny_set, tmp_path, TINY, TrainConfig(epochs=3, batch_size=4, lr=3e-3, augment=False, noise=None),
+              progress=False)
     assert m["epoch"] == 2 and len((tmp_path / "history.csv").read_text().splitlines()) == 4
     assert json.loads((tmp_path / "metrics.json").read_text())["best_val_vertex_l1"] > 0
 
@@ -70,3 +71,15 @@ def test_reconstruct_the_authors_release_images(tiny_set, tmp_path):
     values = np.loadtxt(rows)
     assert values.shape == (441, 4) and set(np.unique(values[:, 3])) <= {0.0, 1.0}
     assert any(p.suffix == ".obj" for p in (tmp_path / "rec").iterdir())
+
+
+def test_noise_touches_only_cloth_pixels(tiny_set):
+    from trtm_bench.data.loaders import collate, load_dataset
+    from trtm_bench.model.train import _noisy
+    from trtm_bench.render.sensor import make_sensor
+
+    batch = collate([load_dataset(tiny_set)[i] for i in range(2)])
+    noisy = _noisy(batch, make_sensor("two_scale"), np.random.default_rng(0))
+    before, after = batch["depth_u8"].numpy(), noisy["depth_u8"].numpy()
+    cloth = before != 255
+    assert (after[~cloth] == 255).all() and (after[cloth] != before[cloth]).any() and (after[cloth] < 255).all()

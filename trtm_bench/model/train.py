@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
@@ -24,6 +25,7 @@ from trtm_bench.model.gnn import GNNConfig, TemplateGNN
 from trtm_bench.model.losses import keypoint_loss, vertex_loss
 from trtm_bench.model.symmetry import reindex_to_closest_rotation
 from trtm_bench.render.registration import metres_to_template_units
+from trtm_bench.render.sensor import make_sensor
 
 log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 1
@@ -34,6 +36,9 @@ class TrainConfig:
     """Optimisation settings (defaults: the authors' released training, Adam 1e-4, batch 32).
 
     keypoint_weight: weight of the keypoint L1 next to the vertex L1 (0.1 as released).
+    augment: random quarter turns of image and mesh (p = 0.5), as released.
+    noise: sensor noise on cloth pixels of the training images, by name of `render.sensor`
+        ("two_scale" is the authors' training noise); None for clean images.
     """
 
     epochs: int = 200
@@ -43,10 +48,20 @@ class TrainConfig:
     keypoint_weight: float = 0.1
     seed: int = 0
     augment: bool = True
+    noise: str | None = "two_scale"
 
 
 class CheckpointError(ValueError):
     """A checkpoint file is unreadable, truncated or from another model config."""
+
+
+def _noisy(batch: dict[str, Any], sensor, rng: np.random.Generator) -> dict[str, Any]:
+    # Noise is added on the 8-bit image before it is resized, as on a real sensor's output.
+    images = batch[schema.DEPTH_U8].numpy()
+    noisy = np.stack([sensor.apply(img.astype(np.float64), rng) for img in images])
+    out = dict(batch)
+    out[schema.DEPTH_U8] = torch.from_numpy(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
+    return out
 
 
 def batch_to_tensors(batch: dict[str, Any], image_size: int, template) -> tuple[torch.Tensor, torch.Tensor]:
@@ -115,6 +130,7 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     model = TemplateGNN(model_cfg)
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     keypoints = torch.as_tensor(template.keypoints)
+    sensor = make_sensor(train_cfg.noise) if train_cfg.noise else None
     start_epoch, best = 0, math.inf
     history: list[dict[str, float]] = []
     last = out / "last.pt"
@@ -139,7 +155,10 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         model.train()
         total, n = 0.0, 0
         bar = tqdm(loader, desc=f"train epoch {epoch}", unit="batch", disable=not progress)
+        noise_rng = np.random.default_rng([train_cfg.seed, epoch])
         for batch in bar:
+            if sensor is not None:
+                batch = _noisy(batch, sensor, noise_rng)
             img, target = batch_to_tensors(batch, model_cfg.image_size, template)
             if train_cfg.augment:
                 img, target = _augment(img, target, gen)
