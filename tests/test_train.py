@@ -32,8 +32,15 @@ def test_training_lowers_the_loss_and_resumes(tiny_set, tmp_path):
     # resume: a longer run continues from epoch 2, keeping the two epochs already done
     m = train(tiny_set, tmp_path, TINY, TrainConfig(epochs=3, batch_size=4, lr=3e-3, augment=False, noise=None),
               progress=False)
-    assert m["epoch"] == 2 and len((tmp_path / "history.csv").read_text().splitlines()) == 4
+    resumed = (tmp_path / "history.csv").read_text().splitlines()
+    assert m["epoch"] == 2 and len(resumed) == 4 and resumed[:3] == rows
     assert json.loads((tmp_path / "metrics.json").read_text())["best_val_vertex_l1"] > 0
+    # other settings do not resume a run made under different ones: it starts afresh
+    first_row = (tmp_path / "history.csv").read_text().splitlines()[1]
+    m = train(tiny_set, tmp_path, TINY, TrainConfig(epochs=3, batch_size=4, lr=1e-3, augment=False, noise=None),
+              progress=False)
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    assert m["epoch"] == 2 and len(rows) == 4 and rows[1] != first_row
 
 
 def test_checkpoints_load_safely_and_check_the_config(tiny_set, tmp_path):

@@ -92,10 +92,17 @@ def _augment(img: torch.Tensor, target: torch.Tensor, gen: torch.Generator) -> t
     return img, target @ rot.T
 
 
-def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig) -> None:
+def _resumable(train_cfg: TrainConfig) -> dict[str, Any]:
+    # Everything but the epoch count: a longer run may continue a shorter one, nothing else may.
+    return {k: v for k, v in asdict(train_cfg).items() if k != "epochs"}
+
+
+def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig,
+                    train_cfg: TrainConfig | None = None) -> None:
     """Write a checkpoint atomically (a killed run keeps the previous one)."""
     buf = io.BytesIO()
     torch.save({"version": CHECKPOINT_VERSION, "model_config": asdict(cfg), "epoch": epoch, "best_val": best,
+                "train_config": _resumable(train_cfg) if train_cfg else {},
                 "model": model.state_dict(), "optimizer": opt.state_dict()}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
@@ -134,8 +141,12 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     start_epoch, best = 0, math.inf
     history: list[dict[str, float]] = []
     last = out / "last.pt"
-    if last.exists():
-        ck = load_checkpoint(last, model_cfg)
+    ck = load_checkpoint(last, model_cfg) if last.exists() else None
+    if ck is not None and ck.get("train_config") != _resumable(train_cfg):
+        log.warning("%s was trained with %s; starting afresh with %s", last, ck.get("train_config"),
+                    _resumable(train_cfg))
+        ck = None
+    if ck is not None:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         start_epoch, best = int(ck["epoch"]) + 1, float(ck["best_val"])
@@ -178,8 +189,8 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         history.append(row)
         if val["val_vertex_l1"] < best:
             best = val["val_vertex_l1"]
-            save_checkpoint(out / "best.pt", model, opt, epoch, best, model_cfg)
-        save_checkpoint(last, model, opt, epoch, best, model_cfg)
+            save_checkpoint(out / "best.pt", model, opt, epoch, best, model_cfg, train_cfg)
+        save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg)
         text = io.StringIO()
         writer = csv.DictWriter(text, fieldnames=list(row))
         writer.writeheader()
