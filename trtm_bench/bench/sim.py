@@ -34,7 +34,7 @@ def final_stats(vertices: np.ndarray, template: ClothTemplate, params: ClothPara
         "centroid_x_m": float(x[:, 0].mean()),
         "centroid_y_m": float(x[:, 1].mean()),
         "max_abs_strain": float(np.abs(edge_strain(x, template)).max()),
-        "crossings": int(count_crossings(x, template.faces)),
+        "crossings": int(count_crossings(x, template.faces, stitches=template.stitches)),
     }
 
 

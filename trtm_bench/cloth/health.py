@@ -85,26 +85,19 @@ def edge_strain(vertices: np.ndarray, template: ClothTemplate) -> np.ndarray:
 
 def min_separation(vertices: np.ndarray, template: ClothTemplate, rings: int = 2) -> float:
     """Smallest distance between two vertices more than `rings` grid steps apart (or on different
-    layers and not sewn together), in metres."""
+    layers and not sewn next to each other), in metres."""
     from scipy.spatial import cKDTree
 
     coords = template.grid_coords
-    tree = cKDTree(vertices)
-    radius = 4 * max(template.spacing)
+    seam = np.zeros(template.n_vertices, dtype=bool)
+    seam[template.stitches.ravel()] = True
     best = math.inf
-    sewn = {tuple(sorted(p)) for p in template.stitches.tolist()}
-    for i, j in tree.query_pairs(radius, output_type="ndarray"):
-        li, ri, ci = coords[i]
-        lj, rj, cj = coords[j]
-        if li == lj and max(abs(ri - rj), abs(ci - cj)) <= rings:
+    for i, j in cKDTree(vertices).query_pairs(4 * max(template.spacing), output_type="ndarray"):
+        cheb = max(abs(coords[i, 1] - coords[j, 1]), abs(coords[i, 2] - coords[j, 2]))
+        if coords[i, 0] == coords[j, 0] and cheb <= rings:
             continue
-        if li != lj and ((min(i, j), max(i, j)) in sewn or
-                         (max(abs(ri - rj), abs(ci - cj)) <= 1 and _near_seam(template, i, j, sewn))):
+        # Across a seam, a sewn pair (cheb 0) and its neighbours sit a layer gap apart by design.
+        if coords[i, 0] != coords[j, 0] and seam[i] and seam[j] and cheb <= 1:
             continue
         best = min(best, float(np.linalg.norm(vertices[i] - vertices[j])))
     return best
-
-
-def _near_seam(template: ClothTemplate, i: int, j: int, sewn: set) -> bool:
-    flat = template.stitches.ravel()
-    return bool(np.isin([i, j], flat).all())
