@@ -1,0 +1,182 @@
+"""Target-oriented querying lists (paper Sec. III-C): which pair of mesh groups to flip through.
+
+For every target (flat, triangle, rectangle) the canonical flat cloth is flipped through every pair
+of groups in the simulator (all pairs batched through one `ClothSimulator.run`), each pair is scored
+by the silhouette similarity of the flipped cloth to the target configuration (1 - L_sil at the best
+yaw, `metrics.silhouette_similarity`), and the pairs are banded into a hierarchical list: level 0
+holds the best pair and every pair within `tolerance` of it, level 1 the best of the rest and those
+within `tolerance` of it, and so on. At run time the first level with a pair whose two groups are
+both visible wins, and within that level the pair with the most visible member vertices (the
+authors' rule). Pairs whose flip broke in the simulator are kept out of the list.
+
+The list is a JSON file (`save_querying` / `load_querying`), made once per template and fling
+setting by the DVC stage `querying`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trtm_bench.cloth import actions
+from trtm_bench.cloth.simulator import ClothSimulator
+from trtm_bench.cloth.templates import ClothTemplate
+from trtm_bench.cloth.trajectory import GripperTrajectory
+from trtm_bench.io import atomic_write_json
+from trtm_bench.manip import groups as G
+from trtm_bench.manip.metrics import TARGETS, cloth_coverage, silhouette_similarity
+
+FORMAT = "trtm-bench querying list"
+VERSION = 1
+# The fling used by every dual-arm policy here. The simulator's default swing (1.2 m/s) breaks the
+# canonical cloth flipped through adjacent corners (a strain explosion when the 0.30 m hanging cloth
+# strikes the table mid-swing); 0.6 m/s flips it flat and folds it through diagonal corners and
+# opposite edge midpoints, as the authors' lists expect.
+MANIP_FLING = actions.FlingRanges(swing_speed=0.6)
+
+
+class QueryingError(ValueError):
+    """A querying-list file is unreadable or not what was expected."""
+
+
+def fling_ranges(values: dict[str, Any] | None = None) -> actions.FlingRanges:
+    """`FlingRanges` from a dict of overrides of `MANIP_FLING` (unknown keys raise)."""
+    base = asdict(MANIP_FLING)
+    unknown = sorted(set(values or {}) - set(base))
+    if unknown:
+        raise ValueError(f"fling: unknown FlingRanges fields {unknown}; expected some of {sorted(base)}")
+    base.update(values or {})
+    return actions.FlingRanges(**base)
+
+
+def flip_programmes(vertices: np.ndarray, template: ClothTemplate, picks: np.ndarray,
+                    ranges: actions.FlingRanges) -> GripperTrajectory:
+    """Stacked fling programmes of a batch: cloth b flipped through `picks[b, 0]` and `picks[b, 1]` (xy).
+
+    Shapes: vertices `[B, V, 3]`, picks `[B, 2, 2]` (m) -> trajectory of batch B.
+    """
+    return GripperTrajectory.stack([actions.fling(vertices[b], template, picks[b, 0], picks[b, 1], ranges)[0]
+                                    for b in range(len(vertices))])
+
+
+def simulate_pairs(sim: ClothSimulator, pairs: np.ndarray, members: np.ndarray,
+                   ranges: actions.FlingRanges = MANIP_FLING) -> tuple[np.ndarray, np.ndarray]:
+    """The canonical flat cloth flipped through every pair of groups, in one batched run.
+
+    Shapes: pairs `[P, 2]` group indices -> end vertices `[P, V, 3]` (m), sound `[P]` bool.
+    """
+    rest = sim.rest_state(len(pairs))
+    pos = G.group_positions(rest, members)  # [P, G, 3]
+    picks = np.stack([pos[np.arange(len(pairs)), pairs[:, 0], :2], pos[np.arange(len(pairs)), pairs[:, 1], :2]], 1)
+    result = sim.run(rest, flip_programmes(rest, sim.template, picks, ranges))
+    return result.vertices, result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
+
+
+def band_levels(pairs: np.ndarray, scores: np.ndarray, tolerance: float) -> list[list[list[int]]]:
+    """Pairs banded into levels of scores within `tolerance` of each level's best (NaN dropped)."""
+    order = [int(k) for k in np.argsort(-scores, kind="stable") if np.isfinite(scores[k])]
+    levels: list[list[list[int]]] = []
+    top = None
+    for k in order:
+        if top is None or scores[k] < top - tolerance:
+            levels.append([])
+            top = scores[k]
+        levels[-1].append([int(pairs[k, 0]), int(pairs[k, 1])])
+    return levels
+
+
+def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
+                   ranges: actions.FlingRanges = MANIP_FLING, group_subset: list[int] | None = None,
+                   tolerance: float = 0.03, targets: tuple[str, ...] = TARGETS) -> dict[str, Any]:
+    """The querying lists of every target for one template (the JSON `save_querying` writes).
+
+    Args:
+        template: the cloth (its groups and canonical flat state).
+        sim: the simulator (a default one of `template` if None).
+        ranges: the fling.
+        group_subset: only pairs among these groups (for small lists); all groups by default.
+        tolerance: score band of one level (similarity, 0.03 = 3 points).
+        targets: which targets to list.
+    """
+    sim = sim or ClothSimulator(template)
+    members = G.group_members(template)
+    chosen = list(range(len(members))) if group_subset is None else sorted(set(int(g) for g in group_subset))
+    pairs = np.array(list(combinations(chosen, 2)), dtype=np.int64)
+    end, sound = simulate_pairs(sim, pairs, members, ranges)
+    out: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION,
+        "template": {"name": template.name, "rows": template.rows, "cols": template.cols,
+                     "size_x": template.size_x, "size_y": template.size_y},
+        "groups": {"per_side": G.GROUPS_PER_SIDE, "block": G.BLOCK, "stride": G.STRIDE,
+                   "min_visible": G.MIN_VISIBLE, "subset": chosen},
+        "fling": asdict(ranges), "tolerance": tolerance,
+        "pairs": pairs.tolist(), "sound": sound.tolist(),
+        "coverage": [round(float(c), 5) for c in cloth_coverage(end, template)],
+        "targets": {},
+    }
+    for target in targets:
+        scores = np.where(sound, silhouette_similarity(end, template, target), np.nan)
+        out["targets"][target] = {"scores": [None if not np.isfinite(s) else round(float(s), 5) for s in scores],
+                                  "levels": band_levels(pairs, scores, tolerance)}
+    return out
+
+
+def save_querying(path: str | Path, lists: dict[str, Any]) -> None:
+    """Write a querying list atomically as JSON."""
+    atomic_write_json(path, lists)
+
+
+def load_querying(path: str | Path, template: ClothTemplate | None = None) -> dict[str, Any]:
+    """Read and check a querying list; errors name the file and the field."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise QueryingError(f"{path}: not a readable JSON querying list ({exc})") from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT or data.get("version") != VERSION:
+        raise QueryingError(f"{path}: field format/version: expected {FORMAT!r} version {VERSION}")
+    targets = data.get("targets")
+    if not isinstance(targets, dict) or not targets:
+        raise QueryingError(f"{path}: field targets: expected a mapping of target -> levels")
+    n_groups = G.GROUPS_PER_SIDE ** 2
+    for name, entry in targets.items():
+        levels = entry.get("levels") if isinstance(entry, dict) else None
+        ok = isinstance(levels, list) and all(
+            isinstance(level, list) and all(isinstance(p, list) and len(p) == 2
+                                            and all(isinstance(g, int) and 0 <= g < n_groups for g in p)
+                                            for p in level) for level in levels)
+        if not ok:
+            raise QueryingError(f"{path}: field targets.{name}.levels: expected lists of [i, j] group pairs in "
+                                f"[0, {n_groups})")
+    if template is not None:
+        t = data.get("template", {})
+        if (t.get("rows"), t.get("cols")) != (template.rows, template.cols):
+            raise QueryingError(f"{path}: field template: made for a {t.get('rows')}x{t.get('cols')} grid, "
+                                f"expected {template.rows}x{template.cols} ({template.name})")
+    return data
+
+
+def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray) -> tuple[tuple[int, int], int]:
+    """The pair to flip through and its level: the first level holding a pair of two visible groups,
+    and there the pair with the most visible member vertices. With no such pair anywhere, the pair
+    of the list with the most visible members (level -1).
+
+    Shapes: visible `[G]` bool, counts `[G]` int.
+    """
+    for k, level in enumerate(levels):
+        best, best_count = None, -1
+        for i, j in level:
+            if visible[i] and visible[j] and counts[i] + counts[j] > best_count:
+                best, best_count = (i, j), counts[i] + counts[j]
+        if best is not None:
+            return best, k
+    flat = [tuple(p) for level in levels for p in level]
+    if not flat:
+        raise ValueError("query_pair: the querying list is empty")
+    i, j = max(flat, key=lambda p: counts[p[0]] + counts[p[1]])
+    return (int(i), int(j)), -1
