@@ -9,8 +9,8 @@ Topics (`TOPICS` names them for readers):
     /grippers           foxglove.SceneUpdate one sphere per gripper (closed: dark, open: light)
     /tf                 foxglove.FrameTransforms world -> gripper_<i>
     /joint_states       foxglove.JointStates
-    /metrics            JSON {step, sim_time, values: {name: float | null}}
-    /episode            JSON {kind: "metadata" | "params", values: {...}}
+    /metrics            JSON trtm_bench.Metrics {step, sim_time, values: {name: float | null}}
+    /episode            JSON trtm_bench.Episode {kind: "metadata" | "params", values: {...}}
 The episode metadata is also an MCAP metadata record named "episode" (values as JSON text) and the
 URDF, when given, the attachment "robot.urdf".
 
@@ -55,7 +55,10 @@ METADATA_NAME = "episode"
 WORLD_FRAME = "world"
 CAMERA_FRAME = "camera"
 
+METRICS_SCHEMA_NAME = "trtm_bench.Metrics"
+EPISODE_SCHEMA_NAME = "trtm_bench.Episode"
 _METRICS_SCHEMA = {
+    "title": METRICS_SCHEMA_NAME,
     "type": "object",
     "properties": {
         "step": {"type": "integer"},
@@ -64,6 +67,7 @@ _METRICS_SCHEMA = {
     },
 }
 _EPISODE_SCHEMA = {
+    "title": EPISODE_SCHEMA_NAME,
     "type": "object",
     "properties": {"kind": {"type": "string", "enum": ["metadata", "params"]}, "values": {"type": "object"}},
 }
