@@ -86,7 +86,43 @@ def test_noise_touches_only_cloth_pixels(tiny_set):
     from trtm_bench.render.sensor import make_sensor
 
     batch = collate([load_dataset(tiny_set)[i] for i in range(2)])
-    noisy = _noisy(batch, make_sensor("two_scale"), np.random.default_rng(0))
+    noisy = _noisy(batch, make_sensor("two_scale"), 0, 0, [0, 1])
     before, after = batch["depth_u8"].numpy(), noisy["depth_u8"].numpy()
     cloth = before != 255
     assert (after[~cloth] == 255).all() and (after[cloth] != before[cloth]).any() and (after[cloth] < 255).all()
+
+
+def test_two_processes_under_torchrun_train_as_one(tiny_set, tmp_path):
+    """DDP over two CPU processes (gloo) on the same global batches gives the same losses and weights.
+
+    One epoch of two global batches: the second step's loss and the validation after it check the
+    averaged gradients and the shared batch-norm statistics. (Over many Adam steps float rounding in
+    near-zero gradients grows, so longer runs agree only loosely.)"""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    args = ["train", "--data", str(tiny_set), "--profile", "tiny", "--epochs", "1", "--batch", "4",
+            "--lr", "3e-3"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    one, two = tmp_path / "one", tmp_path / "two"
+    subprocess.run([sys.executable, "-m", "trtm_bench.cli", *args, "--out", str(one)], check=True, env=env,
+                   capture_output=True)
+    torchrun = Path(sys.executable).with_name("torchrun")
+    done = subprocess.run([str(torchrun), "--nproc-per-node", "2", "--master-port", "29517", "-m", "trtm_bench.cli",
+                           *args, "--out", str(two)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    h1 = np.loadtxt(one / "history.csv", delimiter=",", skiprows=1)
+    h2 = np.loadtxt(two / "history.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(h2, h1, rtol=1e-5, atol=1e-6)
+    w1 = torch.load(one / "last.pt", weights_only=True)["model"]
+    w2 = torch.load(two / "last.pt", weights_only=True)["model"]
+    assert w1.keys() == w2.keys()
+    # Adam's first steps move each weight by about lr * sign(gradient), so the few weights whose
+    # gradient is at rounding level may step either way; a wrong gradient average moves most of them.
+    off = sum(int(((w1[k].double() - w2[k].double()).abs() > 1e-4).sum()) for k in w1)
+    total = sum(w1[k].numel() for k in w1)
+    assert off <= 1e-3 * total, f"{off} of {total} weights differ by more than 1e-4"

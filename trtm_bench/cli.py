@@ -84,9 +84,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from trtm_bench.bench.model import CONFIGS
     from trtm_bench.model.train import TrainConfig, train
 
+    import dataclasses
+
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch, lr=args.lr, seed=args.seed,
-                      augment=not args.no_train_aug)
-    metrics = train(args.data, args.out, CONFIGS[args.profile], cfg)
+                      augment=not args.no_train_aug, noise=None if args.no_noise else "two_scale")
+    model_cfg = dataclasses.replace(CONFIGS[args.profile], attention=not args.no_attention)
+    metrics = train(args.data, args.out, model_cfg, cfg, device=args.device)
     print(f"{args.out}: epoch {metrics.get('epoch')}, best val vertex L1 {metrics.get('best_val_vertex_l1'):.4f}")
     return 0
 
@@ -139,7 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--batch", type=int, default=32)
     tr.add_argument("--lr", type=float, default=1e-4)
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--no-train-aug", action="store_true")
+    tr.add_argument("--no-train-aug", action="store_true", help="no random quarter turns")
+    tr.add_argument("--no-noise", action="store_true", help="no sensor noise on the training images")
+    tr.add_argument("--no-attention", action="store_true", help="vanilla mean instead of learned attention (Eq. 4)")
+    tr.add_argument("--device", default="cpu", help="cpu or cuda; under torchrun each process takes cuda:LOCAL_RANK")
     tr.set_defaults(func=cmd_train)
 
     rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")

@@ -55,10 +55,13 @@ class CheckpointError(ValueError):
     """A checkpoint file is unreadable, truncated or from another model config."""
 
 
-def _noisy(batch: dict[str, Any], sensor, rng: np.random.Generator) -> dict[str, Any]:
-    # Noise is added on the 8-bit image before it is resized, as on a real sensor's output.
+def _noisy(batch: dict[str, Any], sensor, seed: int, epoch: int, indices: list[int]) -> dict[str, Any]:
+    # Noise is added on the 8-bit image before it is resized, as on a real sensor's output; each
+    # sample's noise is seeded by (seed, epoch, sample position), so it does not depend on how the
+    # global batch is split between processes.
     images = batch[schema.DEPTH_U8].numpy()
-    noisy = np.stack([sensor.apply(img.astype(np.float64), rng) for img in images])
+    noisy = np.stack([sensor.apply(img.astype(np.float64), np.random.default_rng([seed, epoch, int(i)]))
+                      for img, i in zip(images, indices)])
     out = dict(batch)
     out[schema.DEPTH_U8] = torch.from_numpy(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
     return out
@@ -121,13 +124,42 @@ def load_checkpoint(path: str | Path, cfg: GNNConfig | None = None) -> dict[str,
     return ck
 
 
+def _global_batches(n: int, batch_size: int, world: int, gen: torch.Generator) -> list[list[int]]:
+    # One shuffled order for all processes; a last batch smaller than the process count is dropped
+    # so that every process takes part in every step.
+    order = torch.randperm(n, generator=gen).tolist()
+    batches = [order[i:i + batch_size] for i in range(0, n, batch_size)]
+    return [b for b in batches if len(b) >= world]
+
+
+def _write_outputs(out: Path, history: list[dict[str, float]], best: float, template) -> None:
+    row = history[-1]
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(row))
+    writer.writeheader()
+    writer.writerows(history)
+    atomic_write_text(out / "history.csv", text.getvalue())
+    atomic_write_json(out / "metrics.json", {"epoch": int(row["epoch"]), "best_val_vertex_l1": best, **row,
+                                             "val_vertex_mm": row["val_vertex_l1"] / 3 * 1000 * template.longest_edge / 2})
+
+
 def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
-          train_cfg: TrainConfig = TrainConfig(), progress: bool = True) -> dict[str, Any]:
+          train_cfg: TrainConfig = TrainConfig(), progress: bool = True, device: str = "cpu") -> dict[str, Any]:
     """Train on the `train` split of `data`, validate on `val`; writes `last.pt`, `best.pt`,
     `metrics.json` and `history.csv` under `out`, resuming from `last.pt` when it exists.
-    Returns the final metrics."""
+
+    Under `torchrun` (WORLD_SIZE > 1) the processes split each global batch of
+    `train_cfg.batch_size` samples, average gradients (DistributedDataParallel), share batch-norm
+    statistics, and process 0 writes the files; the result is that of one process on the same
+    batches. Returns the final metrics.
+    """
+    from trtm_bench.model.distributed import global_batch_norm, rank_device, setup
+
+    ctx = setup(device)
+    device = rank_device(device)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if ctx.main:
+        out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(train_cfg.seed)
     template = square()
     train_ds = load_dataset(data, split="train")
@@ -135,16 +167,20 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     if len(val_ds) == 0:
         val_ds = train_ds
     model = TemplateGNN(model_cfg)
+    if ctx.distributed:
+        global_batch_norm(model)   # before the optimiser is given the parameters
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     keypoints = torch.as_tensor(template.keypoints)
+    rest = torch.from_numpy(metres_to_template_units(template.vertices_rest, template)).float()
     sensor = make_sensor(train_cfg.noise) if train_cfg.noise else None
     start_epoch, best = 0, math.inf
     history: list[dict[str, float]] = []
     last = out / "last.pt"
     ck = load_checkpoint(last, model_cfg) if last.exists() else None
     if ck is not None and ck.get("train_config") != _resumable(train_cfg):
-        log.warning("%s was trained with %s; starting afresh with %s", last, ck.get("train_config"),
-                    _resumable(train_cfg))
+        if ctx.main:
+            log.warning("%s was trained with %s; starting afresh with %s", last, ck.get("train_config"),
+                        _resumable(train_cfg))
         ck = None
     if ck is not None:
         model.load_state_dict(ck["model"])
@@ -153,7 +189,16 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         if (out / "history.csv").exists():
             with open(out / "history.csv") as fh:
                 history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)][:start_epoch]
-        log.info("resuming from %s at epoch %d", last, start_epoch)
+        if ctx.main:
+            log.info("resuming from %s at epoch %d", last, start_epoch)
+    model.to(device)
+    for state in opt.state.values():
+        for k, v in state.items():
+            if isinstance(v, torch.Tensor) and k != "step":
+                state[k] = v.to(device)
+    net: torch.nn.Module = model
+    if ctx.distributed:
+        net = torch.nn.parallel.DistributedDataParallel(model)
     for group in opt.param_groups:
         group.setdefault("initial_lr", train_cfg.lr)
     # x0.1 every lr_decay_every epochs, continued where a resumed run left off.
@@ -161,53 +206,62 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
                                             last_epoch=start_epoch - 1)
     for epoch in range(start_epoch, train_cfg.epochs):
         gen = torch.Generator().manual_seed(train_cfg.seed * 1_000_003 + epoch)
-        loader = DataLoader(train_ds, batch_size=train_cfg.batch_size, shuffle=True, generator=gen,
-                            collate_fn=collate)
-        model.train()
+        batches = _global_batches(len(train_ds), train_cfg.batch_size, ctx.world, gen)
+        mine = [b[ctx.rank::ctx.world] for b in batches]
+        loader = DataLoader(train_ds, batch_sampler=mine, collate_fn=collate)
+        net.train()
         total, n = 0.0, 0
-        bar = tqdm(loader, desc=f"train epoch {epoch}", unit="batch", disable=not progress)
-        noise_rng = np.random.default_rng([train_cfg.seed, epoch])
-        for batch in bar:
+        bar = tqdm(zip(loader, mine, batches), total=len(batches), desc=f"train epoch {epoch}", unit="batch",
+                   disable=not (progress and ctx.main))
+        for batch, idx, global_idx in bar:
             if sensor is not None:
-                batch = _noisy(batch, sensor, noise_rng)
+                batch = _noisy(batch, sensor, train_cfg.seed, epoch, idx)
             img, target = batch_to_tensors(batch, model_cfg.image_size, template)
             if train_cfg.augment:
                 img, target = _augment(img, target, gen)
-                target, _ = reindex_to_closest_rotation(
-                    target, torch.from_numpy(metres_to_template_units(template.vertices_rest, template)).float())
-            pred = model(img)
+                target, _ = reindex_to_closest_rotation(target, rest)
+            img, target = img.to(device), target.to(device)
+            pred = net(img)
             loss = vertex_loss(pred, target) + train_cfg.keypoint_weight * keypoint_loss(pred, target, keypoints)
+            # DistributedDataParallel averages gradients over processes; weighting each process's mean
+            # by its share of the global batch makes that average the global batch's mean.
+            share = len(idx) * ctx.world / len(global_idx)
             opt.zero_grad()
-            loss.backward()
+            (loss * share).backward()
             opt.step()
-            total += float(loss.detach()) * len(img)
-            n += len(img)
+            step_sum, step_n = ctx.all_sum([float(loss.detach()) * len(idx), float(len(idx))], device)
+            total += step_sum
+            n += int(step_n)
             bar.set_postfix(loss=total / n)
         sched.step()
-        val = evaluate(model, val_ds, model_cfg, template, train_cfg.batch_size)
+        val = evaluate(model, val_ds, model_cfg, template, train_cfg.batch_size, ctx=ctx, device=device)
         row = {"epoch": float(epoch), "train_loss": total / max(n, 1), **val}
         history.append(row)
-        if val["val_vertex_l1"] < best:
-            best = val["val_vertex_l1"]
-            save_checkpoint(out / "best.pt", model, opt, epoch, best, model_cfg, train_cfg)
-        save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg)
-        text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=list(row))
-        writer.writeheader()
-        writer.writerows(history)
-        atomic_write_text(out / "history.csv", text.getvalue())
-        atomic_write_json(out / "metrics.json", {"epoch": epoch, "best_val_vertex_l1": best, **row,
-                                                 "val_vertex_mm": row["val_vertex_l1"] / 3 * 1000 * template.longest_edge / 2})
+        if ctx.main:
+            if val["val_vertex_l1"] < best:
+                save_checkpoint(out / "best.pt", model, opt, epoch, val["val_vertex_l1"], model_cfg, train_cfg)
+            best = min(best, val["val_vertex_l1"])
+            save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg)
+            _write_outputs(out, history, best, template)
+        best = min(best, val["val_vertex_l1"])
+        ctx.barrier()
     return json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
 
 
 @torch.no_grad()
-def evaluate(model: TemplateGNN, ds, model_cfg: GNNConfig, template, batch_size: int = 32) -> dict[str, float]:
-    """Mean vertex L1 (Eq. 9, template units, summed over xyz) on a dataset."""
+def evaluate(model: TemplateGNN, ds, model_cfg: GNNConfig, template, batch_size: int = 32, ctx=None,
+             device: str = "cpu") -> dict[str, float]:
+    """Mean vertex L1 (Eq. 9, template units, summed over xyz) on a dataset; under torchrun each
+    process evaluates every world-th sample and the sums are shared."""
     model.eval()
+    rank, world = (ctx.rank, ctx.world) if ctx is not None else (0, 1)
+    mine = list(range(rank, len(ds), world))
     total, n = 0.0, 0
-    for batch in DataLoader(ds, batch_size=batch_size, collate_fn=collate):
+    batches = [mine[i:i + batch_size] for i in range(0, len(mine), batch_size)]
+    for batch in DataLoader(ds, batch_sampler=batches, collate_fn=collate):
         img, target = batch_to_tensors(batch, model_cfg.image_size, template)
-        total += float(vertex_loss(model(img), target)) * len(img)
+        total += float(vertex_loss(model(img.to(device)), target.to(device))) * len(img)
         n += len(img)
+    if ctx is not None:
+        total, n = ctx.all_sum([total, float(n)], device)
     return {"val_vertex_l1": total / max(n, 1)}
