@@ -1,0 +1,270 @@
+"""Keypoint label proposals from the coloured markers sewn or drawn on the real cloths.
+
+The release's real cloths carry coloured patches at their 9 keypoints (`real_color.png`): the
+four corners in green, the centre in yellow (olive on the template square), and the two pairs of
+edge midpoints in orange and pink. Which pair is which differs by cloth (`SCHEMES`).
+
+Detection (numpy + scipy.ndimage, no OpenCV): on the cloth's pixels, a pixel is a marker pixel
+when its saturation exceeds the cloth's median saturation by `saturation_margin` and its chroma
+(max - min channel) is at least `min_chroma`; it belongs to the hue band it falls in. Each band's
+mask is closed and opened (small speckle of the cloth's printed pattern goes), its connected
+components of at least `min_area_px` (at 720 px, scaled with the image) are marker blobs, and
+the largest ones up to the band's number of keypoints are kept. A blob's keypoint is its area
+centroid.
+
+Naming: a square's corners look alike, so the blobs of each colour are assigned to that colour's
+keypoints by the assignment whose keypoints best fit the flat template under a rigid motion of
+the image plane (rotation + translation, no mirror, the registered scale): the flat-most reading.
+It is a proposal for a person to check and correct in their labelling tool (COCO JSON, as
+`write_proposals` writes it), then import like any other labels.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from trtm_bench.cloth.templates import KEYPOINT_NAMES, get_template
+from trtm_bench.data.labels import N_KEYPOINTS, RawLabel, read_depth, write_coco
+from trtm_bench.render.depth import BACKGROUND
+
+# Hue bands (degrees) of the marker colours; [start, end), start > end wraps through 0.
+BANDS: dict[str, tuple[float, float]] = {
+    "orange": (0.0, 40.0),
+    "yellow": (40.0, 74.0),
+    "green": (74.0, 175.0),
+    "pink": (290.0, 360.0),
+}
+
+
+@dataclass(frozen=True)
+class MarkerScheme:
+    """Which marker colour sits on which keypoints of a cloth.
+
+    Args:
+        colours: band name -> keypoint names of that colour.
+        saturation_margin: a marker pixel's saturation exceeds the cloth's median by this much.
+        min_chroma: least max - min channel (0-1) of a marker pixel.
+        min_area_px: least blob area at a 720 px image (scaled by (side / 720)^2).
+        max_elongation: largest ratio of a blob's principal axes (its second moments).
+        merge_px: blobs closer than this (px at 720) are one marker; the largest stays.
+    """
+
+    colours: dict[str, tuple[str, ...]]
+    saturation_margin: float = 0.18
+    min_chroma: float = 0.16
+    min_area_px: float = 50.0
+    max_elongation: float = 6.0
+    merge_px: float = 36.0
+
+
+_CORNERS = ("corner_bl", "corner_br", "corner_tl", "corner_tr")
+_VERTICAL = ("mid_bottom", "mid_top")   # midpoints of the bottom and top edges
+_HORIZONTAL = ("mid_left", "mid_right")
+
+# Read off the flat configuration (image 000000) of each cloth in the release.
+SCHEMES: dict[str, MarkerScheme] = {
+    "template_square": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "orange": _VERTICAL,
+                                     "pink": _HORIZONTAL}),
+    "larger_square": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "orange": _VERTICAL,
+                                   "pink": _HORIZONTAL}),
+    "rectangle": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
+                               "orange": _HORIZONTAL}),
+    "shirt": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
+                           "orange": _HORIZONTAL}),
+}
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Return hue (degrees), saturation, value and chroma (0-1) of an RGB image.
+
+    Shapes: `[H, W, 3]` uint8 -> four `[H, W]` float64.
+    """
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    top, bottom = c.max(axis=-1), c.min(axis=-1)
+    chroma = top - bottom
+    safe = np.where(chroma > 0, chroma, 1.0)
+    r, g, b = c[..., 0], c[..., 1], c[..., 2]
+    hue = np.where(top == r, ((g - b) / safe) % 6.0,
+                   np.where(top == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)) * 60.0
+    hue = np.where(chroma > 0, hue, 0.0)
+    sat = np.where(top > 0, chroma / np.where(top > 0, top, 1.0), 0.0)
+    return hue, sat, top, chroma
+
+
+def _in_band(hue: np.ndarray, band: tuple[float, float]) -> np.ndarray:
+    start, end = band
+    return (hue >= start) & (hue < end) if start < end else (hue >= start) | (hue < end)
+
+
+@dataclass
+class Marker:
+    """One detected marker blob: colour band, centroid (x = col, y = row) px, area px."""
+
+    colour: str
+    x: float
+    y: float
+    area: int
+
+
+def detect_markers(color: np.ndarray, cloth_mask: np.ndarray, scheme: MarkerScheme) -> list[Marker]:
+    """Return the marker blobs of a colour image, at most as many per colour as it has keypoints.
+
+    Shapes: color `[H, W, 3]` uint8, cloth_mask `[H, W]` bool.
+    """
+    color = np.asarray(color)
+    cloth_mask = np.asarray(cloth_mask, dtype=bool)
+    if color.ndim != 3 or color.shape[2] != 3 or color.shape[:2] != cloth_mask.shape:
+        raise ValueError(f"color must be [H, W, 3] matching cloth_mask {cloth_mask.shape}, got {color.shape}")
+    if not cloth_mask.any():
+        return []
+    side_px = color.shape[0]
+    # work on the cloth's bounding box (plus a margin for the morphology): same result, less work
+    rows_any, cols_any = np.nonzero(cloth_mask)
+    pad = 4
+    r0, c0 = max(rows_any.min() - pad, 0), max(cols_any.min() - pad, 0)
+    r1, c1 = rows_any.max() + pad + 1, cols_any.max() + pad + 1
+    color, cloth_mask = color[r0:r1, c0:c1], cloth_mask[r0:r1, c0:c1]
+    hue, sat, _, chroma = rgb_to_hsv(color)
+    base_sat = float(np.median(sat[cloth_mask]))
+    candidate = cloth_mask & (sat >= base_sat + scheme.saturation_margin) & (chroma >= scheme.min_chroma)
+    side = side_px / 720.0
+    min_area = max(4.0, scheme.min_area_px * side ** 2)
+    structure = np.ones((3, 3), dtype=bool)
+    blobs: list[Marker] = []
+    for colour in scheme.colours:
+        mask = candidate & _in_band(hue, BANDS[colour])
+        if not mask.any():
+            continue
+        mask = ndimage.binary_opening(ndimage.binary_closing(mask, structure, iterations=2), structure)
+        labelled, n = ndimage.label(mask)
+        if n == 0:
+            continue
+        rr, cc = np.nonzero(labelled)
+        ids = labelled[rr, cc]
+        rr, cc = rr.astype(np.float64), cc.astype(np.float64)
+        area = np.bincount(ids, minlength=n + 1)[1:].astype(np.float64)
+        mr = np.bincount(ids, rr, n + 1)[1:] / np.maximum(area, 1)
+        mc = np.bincount(ids, cc, n + 1)[1:] / np.maximum(area, 1)
+        # second moments: a marker patch is compact, a printed stripe or a fold's rim is long and thin
+        vrr = np.bincount(ids, rr * rr, n + 1)[1:] / np.maximum(area, 1) - mr ** 2
+        vcc = np.bincount(ids, cc * cc, n + 1)[1:] / np.maximum(area, 1) - mc ** 2
+        vrc = np.bincount(ids, rr * cc, n + 1)[1:] / np.maximum(area, 1) - mr * mc
+        half_trace, det = (vrr + vcc) / 2.0, vrr * vcc - vrc ** 2
+        root = np.sqrt(np.maximum(half_trace ** 2 - det, 0.0))
+        elongation = np.sqrt((half_trace + root + 1.0 / 12.0) / (half_trace - root + 1.0 / 12.0))
+        for i in range(n):
+            if area[i] >= min_area and elongation[i] <= scheme.max_elongation:
+                # pixel (r, c) spans [r, r + 1): its centre is r + 0.5
+                blobs.append(Marker(colour, float(mc[i]) + c0 + 0.5, float(mr[i]) + r0 + 0.5, int(area[i])))
+    # one marker per place: a smaller blob near a larger one (a patch split by a crease, or its
+    # rim falling into a neighbouring hue band) is part of it
+    blobs.sort(key=lambda m: -m.area)
+    found: list[Marker] = []
+    for blob in blobs:
+        if any(np.hypot(blob.x - m.x, blob.y - m.y) < scheme.merge_px * side for m in found):
+            continue
+        if sum(m.colour == blob.colour for m in found) >= len(scheme.colours[blob.colour]):
+            continue
+        found.append(blob)
+    return found
+
+
+def _flat_layout_px(cloth: str, image_px: int) -> np.ndarray:
+    """Image-plane (x right, y up) positions of the flat template's keypoints, px: `[9, 2]`."""
+    template = get_template(cloth)
+    pixel = template.longest_edge / (2.0 / 3.0 * image_px)
+    rest = template.vertices_rest[template.keypoints][:, :2]
+    return (rest - rest.mean(axis=0)) / pixel
+
+
+def _rigid_residual(src: np.ndarray, dst: np.ndarray) -> float:
+    """Sum of squared distances after the best rotation + translation (no reflection) of src onto dst."""
+    if len(src) == 1:
+        return 0.0
+    a, b = src - src.mean(axis=0), dst - dst.mean(axis=0)
+    h = a.T @ b
+    # 2D: the best rotation angle maximises trace(R^T h); no reflection by construction
+    angle = np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return float(((a @ rot.T - b) ** 2).sum())
+
+
+def name_markers(markers: Sequence[Marker], cloth: str, scheme: MarkerScheme,
+                 image_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return keypoints (x, y) px and visibility from marker blobs: the flat-most assignment per colour.
+
+    Shapes: -> `[9, 2]` float64 (nan where no marker), `[9]` bool.
+    """
+    flat = _flat_layout_px(cloth, image_px)
+    index = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    per_colour = []
+    for colour, names in scheme.colours.items():
+        blobs = [m for m in markers if m.colour == colour]
+        options = [list(zip(perm, blobs)) for perm in itertools.permutations([index[n] for n in names], len(blobs))]
+        per_colour.append(options)
+    best, best_score = None, np.inf
+    for combo in itertools.product(*per_colour):
+        pairs = [p for group in combo for p in group]
+        if not pairs:
+            continue
+        src = flat[[k for k, _ in pairs]]
+        # image rows grow downwards: y up = -row
+        dst = np.array([[m.x, -m.y] for _, m in pairs])
+        score = _rigid_residual(src, dst)
+        if score < best_score - 1e-9:
+            best, best_score = pairs, score
+    xy = np.full((N_KEYPOINTS, 2), np.nan)
+    visible = np.zeros(N_KEYPOINTS, dtype=bool)
+    for k, m in best or []:
+        xy[k] = (m.x, m.y)
+        visible[k] = True
+    return xy, visible
+
+
+def propose_image(color: np.ndarray, depth_u8: np.ndarray, cloth: str) -> tuple[np.ndarray, np.ndarray, list[Marker]]:
+    """Return proposed keypoints (x, y) px, visibility and the blobs for one colour + depth image pair.
+
+    The cloth's pixels are the depth image's non-background pixels.
+
+    Shapes: color `[S, S, 3]` uint8, depth_u8 `[S, S]` -> `[9, 2]`, `[9]`, list.
+    """
+    if cloth not in SCHEMES:
+        raise ValueError(f"no marker scheme for cloth {cloth!r}; known: {sorted(SCHEMES)}")
+    scheme = SCHEMES[cloth]
+    markers = detect_markers(color, np.asarray(depth_u8) != BACKGROUND, scheme)
+    xy, visible = name_markers(markers, cloth, scheme, color.shape[0])
+    return xy, visible, markers
+
+
+def propose_labels(images_dir: str | Path, out_file: str | Path, cloth: str, progress: bool = True) -> list[RawLabel]:
+    """Detect markers in every `{:06d}.real_color.png` of a folder; write COCO proposals; return them.
+
+    Images with no marker found are written too, all keypoints v = 0, so a person sees them.
+    """
+    from tqdm import tqdm
+
+    from trtm_bench.data.labels import _index_images, _read_rgb
+
+    images_dir = Path(images_dir)
+    available = _index_images(images_dir)
+    indices = sorted(i for i, files in available.items() if "color" in files and "depth" in files)
+    if not indices:
+        raise FileNotFoundError(f"{images_dir}: no {{:06d}}.real_color.png + real_depth.png pairs")
+    proposals = []
+    for i in tqdm(indices, desc=f"markers {cloth}", unit="image", disable=not progress):
+        color = _read_rgb(available[i]["color"])
+        depth = read_depth(available[i]["depth"])
+        if color.shape[:2] != depth.shape:
+            raise ValueError(f"{available[i]['color']}: {color.shape[1]}x{color.shape[0]}, but the depth image "
+                             f"is {depth.shape[1]}x{depth.shape[0]}")
+        xy, visible, _ = propose_image(color, depth, cloth)
+        proposals.append(RawLabel(available[i]["color"].name, xy, visible, (color.shape[1], color.shape[0]),
+                                  str(out_file)))
+    write_coco(out_file, proposals, category=cloth)
+    return proposals
