@@ -1,0 +1,341 @@
+"""Gripper trajectories -> joint trajectories of both YuMi arms, with a report of what was not reached.
+
+Every frame of the gripper programme is solved by `ArmIK`, warm-started from the previous frame's
+solution (so the arm follows one continuous branch), with random restarts only where the warm start
+fails. The tool axis is asked to point down as a secondary task (a pinch grasp comes from above; the
+position is what must be met). Nothing is clipped: a frame whose target is not reached keeps the
+best in-limit solution, is marked `ok = False` with its reason, and `reached` holds where the gripper
+actually is (forward kinematics of `q`), so the cloth can be re-simulated following the robot.
+
+Time scaling: the programme's frames come every `frame_dt`; where a frame-to-frame joint step would
+exceed a velocity limit (times `velocity_scale`), that step is stretched to the limit, so `t` is the
+programme's own clock slowed down only where the arm needs it. A step that would need more than
+`jump_ratio` times the limit is a branch switch of the IK (the joints jump between two solutions),
+not a motion that tracks the gripper path; it is reported as a discontinuity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from trtm_bench.robot.ik import DOWN, ArmIK, IKOptions
+from trtm_bench.robot.yumi import ARMS, FINGER_TRAVEL, YuMi
+
+
+@dataclass(frozen=True)
+class TrajectoryOptions:
+    """How a gripper programme becomes a joint trajectory.
+
+    ik: solver settings (no posture pull and a slow wrist correction: both would move the joints
+    faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept;
+    grasp_restarts: starts tried at the first frame and where a warm start fails;
+    stretch_restarts: restarts per frame inside a stretch of unreached frames (they rarely help);
+    velocity_scale: fraction of the joint velocity limits to plan for; jump_ratio: a step needing more
+    than this times the limit is a discontinuity; max_grasp_tilt_deg: a grasp whose tool axis is further
+    than this from straight down is reported; tol_report: a frame counts as reached within this, m.
+    """
+
+    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01)
+    attempts: int = 3
+    grasp_restarts: int = 16
+    stretch_restarts: int = 1
+    velocity_scale: float = 1.0
+    jump_ratio: float = 10.0
+    max_grasp_tilt_deg: float = 30.0
+    tol_report: float = 1e-3
+
+
+@dataclass
+class TrajectoryReport:
+    """Per-trial summary of a joint trajectory (JSON-ready through `metrics()`).
+
+    ok: every frame reached, no discontinuity, no tilted grasp. unreached: frames not reached per
+    gripper; reasons: counts of 'beyond_reach' / 'joint_limits' frames; max_pos_error_m: worst
+    tool-point error; discontinuities: joint jumps; velocity_ratio: peak joint speed over its limit at
+    the programme's own timing; time_scale: robot duration over programme duration; grasp_tilt_deg:
+    tool axis from straight down at each gripper's first held frame; messages: one line per problem.
+    """
+
+    ok: bool
+    arms: tuple[str, ...]
+    n_frames: int
+    unreached: list[int]
+    reasons: dict[str, int]
+    max_pos_error_m: float
+    discontinuities: int
+    velocity_ratio: float
+    time_scale: float
+    grasp_tilt_deg: list[float]
+    messages: list[str] = field(default_factory=list)
+
+    def metrics(self) -> dict[str, Any]:
+        """Flat numbers for a trial's metrics table."""
+        out: dict[str, Any] = {"robot_ok": bool(self.ok), "robot_arms": "".join(self.arms),
+                               "robot_unreached_frames": int(sum(self.unreached)),
+                               "robot_beyond_reach_frames": int(self.reasons.get("beyond_reach", 0)),
+                               "robot_joint_limit_frames": int(self.reasons.get("joint_limits", 0)),
+                               "robot_max_pos_error_m": float(self.max_pos_error_m),
+                               "robot_discontinuities": int(self.discontinuities),
+                               "robot_velocity_ratio": float(self.velocity_ratio),
+                               "robot_time_scale": float(self.time_scale),
+                               "robot_max_grasp_tilt_deg": float(max(self.grasp_tilt_deg, default=0.0))}
+        return out
+
+
+@dataclass
+class JointTrajectory:
+    """Joint trajectory of both arms following a gripper programme.
+
+    Shapes (T frames, G grippers, nq = `YuMi.nq`):
+        q: `[T, nq]` rad (arm joints) and m (fingers), in `YuMi.joint_names` order, inside the limits.
+        t: `[T]` s, time-scaled to the velocity limits; t_programme: `[T]` s, the programme's own clock.
+        target: `[T, G, 3]` m, the asked gripper points; reached: `[T, G, 3]` m, forward kinematics of q.
+        ok: `[T, G]` bool, reached within `tol_report`; pos_error: `[T, G]` m; tilt: `[T, G]` rad from down.
+        arms: `[G]` the arm ('r' or 'l') that carries each gripper; joint_names: `[nq]`.
+        reasons: `[T][G]` '' where reached, else 'beyond_reach' or 'joint_limits'.
+    """
+
+    q: np.ndarray
+    t: np.ndarray
+    t_programme: np.ndarray
+    target: np.ndarray
+    reached: np.ndarray
+    ok: np.ndarray
+    pos_error: np.ndarray
+    tilt: np.ndarray
+    arms: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    reasons: list[list[str]]
+    report: TrajectoryReport
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.q.shape[0])
+
+    def joint_velocities(self) -> np.ndarray:
+        """Finite-difference joint velocities on the time-scaled clock: `[T - 1, nq]` rad/s."""
+        return np.diff(self.q, axis=0) / np.maximum(np.diff(self.t), 1e-12)[:, None]
+
+
+def default_arms(first_points: np.ndarray) -> tuple[str, ...]:
+    """Arm per gripper from where they start: the gripper furthest to -y goes to the right arm."""
+    g = len(first_points)
+    if g == 1:
+        return ("r",) if first_points[0, 1] <= 0 else ("l",)
+    if g == 2:
+        return ("r", "l") if first_points[0, 1] <= first_points[1, 1] else ("l", "r")
+    raise ValueError(f"solve_trajectory: the YuMi has two arms, got {g} grippers")
+
+
+def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first: np.ndarray, frame_dt: float):
+    """Warm-started IK along `targets [T, 3]` from the first frame's solution `q_first [7]`:
+    q `[T, 7]`, ok/pos error/tilt `[T]`, reasons `[T]`."""
+    n = len(targets)
+    q = np.empty((n, 7))
+    ok = np.zeros(n, bool)
+    err = np.zeros(n)
+    tilt = np.zeros(n)
+    reasons = [""] * n
+    prev = np.asarray(q_first, float)
+    stretch_reason = ""
+    for k in range(n):
+        res = ik.solve(targets[k], q0=prev, soft_axis=DOWN, restarts=0, classify=False)
+        if not res.ok:  # the wrist task may have steered into a corner: position alone
+            res = ik.solve(targets[k], q0=prev, restarts=0, classify=False)
+        if not res.ok:
+            starts = opts.grasp_restarts if (k == 0 or ok[k - 1]) else opts.stretch_restarts
+            res = ik.solve_near(targets[k], prev, soft_axis=DOWN, starts=starts, near=opts.jump_ratio * frame_dt)
+        q[k], err[k], tilt[k] = res.q, res.pos_error, res.axis_error
+        ok[k] = res.pos_error <= opts.tol_report
+        if not ok[k]:
+            # One classification per stretch of unreached frames (they share a cause).
+            if k == 0 or ok[k - 1] or not stretch_reason:
+                stretch_reason = ik.classify(targets[k], None, res.q)
+            reasons[k] = stretch_reason
+        prev = res.q
+    return q, ok, err, tilt, reasons
+
+
+def _first_frames(ik: ArmIK, target: np.ndarray, q_rest: np.ndarray, opts: TrajectoryOptions) -> list[np.ndarray]:
+    """Candidate solutions for the first frame, best first: pointing straight down where possible
+    (a grasp from above), distinct from each other; the rest posture's own solution comes first."""
+    found: list[tuple[float, np.ndarray]] = []
+    starts = [q_rest] + [ik.rng.uniform(ik.arm.lower, ik.arm.upper) for _ in range(opts.grasp_restarts)]
+    for s in starts:
+        res = ik.solve(target, q0=s, axis=DOWN, restarts=0, classify=False)
+        if not res.ok:
+            res = ik.solve(target, q0=s, soft_axis=DOWN, restarts=0, classify=False)
+        if res.pos_error > ik.options.tol_pos:
+            continue
+        if all(np.abs(res.q - f[1]).max() > 0.3 for f in found):
+            found.append((res.axis_error, res.q))
+        if len(found) >= opts.attempts and found[0][0] <= ik.options.tol_axis:
+            break
+    found.sort(key=lambda f: f[0] > np.radians(opts.max_grasp_tilt_deg))  # stable: keeps start order
+    return [f[1] for f in found[: opts.attempts]] or [q_rest]
+
+
+def solve_trajectory(robot: YuMi, gripper_positions: np.ndarray, frame_dt: float,
+                     arms: Sequence[str] | None = None, active: np.ndarray | None = None,
+                     options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0) -> JointTrajectory:
+    """Joint trajectories that carry the grippers along `gripper_positions [T, G, 3]` (m, world; G = 1
+    or 2, sampled every `frame_dt` s) with arm `arms[g]` per gripper (default: `default_arms`, then the
+    swapped assignment if it reaches more frames). `active [T, G]` (default: all held) closes the
+    fingers of a holding gripper and opens the rest. Unused arms stay at `robot.home`.
+    """
+    pos = np.asarray(gripper_positions, float)
+    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
+        raise ValueError(f"solve_trajectory: gripper_positions must be [T, G, 3] with T >= 1, got {pos.shape}")
+    if not np.isfinite(pos).all():
+        raise ValueError("solve_trajectory: gripper_positions must be finite")
+    if not frame_dt > 0:
+        raise ValueError(f"solve_trajectory: frame_dt must be > 0, got {frame_dt}")
+    n, g, _ = pos.shape
+    act = np.ones((n, g), bool) if active is None else np.asarray(active, bool)
+    if act.shape != (n, g):
+        raise ValueError(f"solve_trajectory: active must be [{n}, {g}], got {act.shape}")
+    if arms is not None:
+        arms = tuple(arms)
+        if len(arms) != g or any(a not in ARMS for a in arms) or len(set(arms)) != g:
+            raise ValueError(f"solve_trajectory: arms must name {g} distinct arms of {ARMS}, got {arms}")
+        return _solve_assigned(robot, pos, frame_dt, arms, act, options, seed)
+    first = default_arms(pos[0])
+    best = _solve_assigned(robot, pos, frame_dt, first, act, options, seed)
+    if not best.report.ok:
+        swapped = tuple("l" if a == "r" else "r" for a in first)
+        other = _solve_assigned(robot, pos, frame_dt, swapped, act, options, seed)
+        if _rank(other) < _rank(best):
+            best = other
+    return best
+
+
+def _rank(jt: JointTrajectory) -> tuple[int, int, float]:
+    r = jt.report
+    return (sum(r.unreached), r.discontinuities, r.time_scale)
+
+
+def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[str, ...], act: np.ndarray,
+                    opts: TrajectoryOptions, seed: int) -> JointTrajectory:
+    n, g, _ = pos.shape
+    q = np.repeat(robot.home[None], n, axis=0)
+    ok = np.zeros((n, g), bool)
+    err = np.zeros((n, g))
+    tilt = np.zeros((n, g))
+    reasons = [[""] * g for _ in range(n)]
+    for gi, arm in enumerate(arms):
+        ik = ArmIK(robot, arm, opts.ik, seed=seed + gi)
+        a = robot.arms[arm]
+        best = None
+        for q_first in _first_frames(ik, pos[0, gi], robot.home[a.idx_q], opts):
+            cand = _solve_arm(ik, pos[:, gi], opts, q_first, frame_dt)
+            ratio = _step_ratio(cand[0], a.velocity * opts.velocity_scale, frame_dt)
+            rank = (int((~cand[1]).sum()), int((ratio > opts.jump_ratio).sum()), float(np.maximum(ratio, 1).sum()))
+            if best is None or rank < best[0]:
+                best = (rank, cand)
+            if rank[:2] == (0, 0):
+                break
+        qa, ok[:, gi], err[:, gi], tilt[:, gi], rs = best[1]
+        q[:, a.idx_q] = qa
+        q[:, a.finger_idx_q] = np.where(act[:, gi], 0.0, FINGER_TRAVEL)[:, None]
+        for k in range(n):
+            reasons[k][gi] = rs[k]
+    tcp = robot.tcp_positions(q)  # [T, 2, 3] in ARMS order
+    reached = np.stack([tcp[:, ARMS.index(arm)] for arm in arms], axis=1)
+
+    # Time scaling over the arm joints only (the fingers' travel is not part of the programme's timing).
+    arm_idx = np.concatenate([robot.arms[a].idx_q for a in arms])
+    vmax = robot.velocity[arm_idx] * opts.velocity_scale
+    ratio = _step_ratio(q[:, arm_idx], vmax, frame_dt)
+    t_prog = np.arange(n) * frame_dt
+    t = np.concatenate([[0.0], np.cumsum(frame_dt * np.maximum(ratio, 1.0))])
+
+    messages: list[str] = []
+    unreached = [int((~ok[:, gi]).sum()) for gi in range(g)]
+    counts: dict[str, int] = {}
+    for gi, arm in enumerate(arms):
+        k = 0
+        while k < n:
+            if ok[k, gi]:
+                k += 1
+                continue
+            j = k
+            while j + 1 < n and not ok[j + 1, gi]:
+                j += 1
+            why = reasons[k][gi]
+            counts[why] = counts.get(why, 0) + (j - k + 1)
+            messages.append(f"gripper {gi} (arm {arm}): frames {k}-{j} unreached ({why}), "
+                            f"worst {1000 * err[k:j + 1, gi].max():.1f} mm")
+            k = j + 1
+    jumps = np.flatnonzero(ratio > opts.jump_ratio)
+    for k in jumps:
+        messages.append(f"frames {k}-{k + 1}: joint jump {ratio[k]:.0f}x the velocity limit (IK branch switch)")
+    grasp_tilt = []
+    for gi in range(g):
+        held = np.flatnonzero(act[:, gi])
+        if held.size:
+            deg = float(np.degrees(tilt[held[0], gi]))
+            grasp_tilt.append(deg)
+            if deg > opts.max_grasp_tilt_deg:
+                messages.append(f"gripper {gi} (arm {arms[gi]}): grasp at frame {held[0]} tilted {deg:.0f} deg "
+                                f"from straight down")
+    report = TrajectoryReport(
+        ok=bool(ok.all()) and jumps.size == 0 and all(d <= opts.max_grasp_tilt_deg for d in grasp_tilt),
+        arms=arms, n_frames=n, unreached=unreached, reasons=counts,
+        max_pos_error_m=float(err.max()), discontinuities=int(jumps.size),
+        velocity_ratio=float(ratio.max()) if ratio.size else 0.0,
+        time_scale=float(t[-1] / t_prog[-1]) if n > 1 else 1.0,
+        grasp_tilt_deg=grasp_tilt, messages=messages)
+    return JointTrajectory(q, t, t_prog, pos.copy(), reached, ok, err, tilt, arms, robot.joint_names, reasons, report)
+
+
+def _step_ratio(q: np.ndarray, vmax: np.ndarray, frame_dt: float) -> np.ndarray:
+    """Per frame step `[T - 1]`: the largest joint speed over its limit if the step took `frame_dt`."""
+    if len(q) < 2:
+        return np.zeros(0)
+    return (np.abs(np.diff(q, axis=0)) / (vmax * frame_dt)).max(axis=1)
+
+
+def solve_gripper_trajectory(robot: YuMi, trajectory, index: int = 0, arms: Sequence[str] | None = None,
+                             options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0) -> JointTrajectory:
+    """`solve_trajectory` for cloth `index` of a `trtm_bench.cloth.trajectory.GripperTrajectory`, over its
+    own programme (`lengths[index]` frames)."""
+    b = trajectory.batch_size
+    if not 0 <= index < b:
+        raise ValueError(f"solve_gripper_trajectory: index must be in [0, {b}), got {index}")
+    n = int(trajectory.lengths[index])
+    pos = np.transpose(trajectory.positions[index, :, :n], (1, 0, 2))
+    act = trajectory.active[index, :, :n].T
+    return solve_trajectory(robot, pos, trajectory.frame_dt, arms=arms, active=act, options=options, seed=seed)
+
+
+def reached_gripper_trajectory(trajectory, solutions: Sequence[JointTrajectory], retime: bool = False):
+    """The cloth programme with each gripper moved to where the robot actually takes it.
+
+    `solutions[b]` is the joint trajectory of cloth b. With `retime`, frames are resampled on the robot's
+    time-scaled clock (`JointTrajectory.t`) at the programme's `frame_dt`, so the cloth also feels the
+    slower motion; the result may then be longer than the input (padded as `GripperTrajectory.stack` does).
+    """
+    from trtm_bench.cloth.trajectory import GripperTrajectory
+
+    if len(solutions) != trajectory.batch_size:
+        raise ValueError(f"reached_gripper_trajectory: expected {trajectory.batch_size} solutions, got {len(solutions)}")
+    items = []
+    for b, jt in enumerate(solutions):
+        n = int(trajectory.lengths[b])
+        if jt.n_frames != n:
+            raise ValueError(f"reached_gripper_trajectory: cloth {b} has {n} frames, its solution {jt.n_frames}")
+        reached = np.transpose(jt.reached, (1, 0, 2))  # [G, T, 3]
+        active = trajectory.active[b, :, :n]
+        if retime and n > 1:
+            m = int(np.floor(jt.t[-1] / trajectory.frame_dt + 1e-9)) + 1
+            ts = np.arange(m) * trajectory.frame_dt
+            reached = np.stack([np.stack([np.interp(ts, jt.t, reached[gi, :, c]) for c in range(3)], axis=1)
+                                for gi in range(len(reached))])
+            src = np.clip(np.searchsorted(jt.t, ts, side="right") - 1, 0, n - 1)
+            active = active[:, src]
+        items.append(GripperTrajectory(reached[None], active[None], trajectory.vertices[b:b + 1],
+                                       trajectory.frame_dt, trajectory.settle_frames[b:b + 1]))
+    return GripperTrajectory.stack(items)
