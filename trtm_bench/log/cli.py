@@ -136,7 +136,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 def episode_row(mcap_path: Path, root: Path) -> dict[str, Any]:
     """One table row: episode name, completeness, steps, and the last finite value of each metric."""
     from trtm_bench.log.mcap_writer import TOPIC_METRICS
-    from trtm_bench.log.read import mcap_messages, read_mcap
+    from trtm_bench.log.read import EpisodeFileError, mcap_messages, read_mcap
 
     info = read_mcap(mcap_path, allow_truncated=True)
     row: dict[str, Any] = {"episode": str(mcap_path.relative_to(root).with_suffix("")),
@@ -147,9 +147,12 @@ def episode_row(mcap_path: Path, root: Path) -> dict[str, Any]:
     last: dict[str, float] = {}
     max_step = -1
     for _, msg in mcap_messages(mcap_path, TOPIC_METRICS, allow_truncated=True):
-        max_step = max(max_step, int(msg["step"]))
+        if not (isinstance(msg, dict) and isinstance(msg.get("step"), int) and isinstance(msg.get("values"), dict)):
+            raise EpisodeFileError(f"{mcap_path}: {TOPIC_METRICS} message: expected {{step: int, sim_time, "
+                                   f"values: {{name: number}}}}, got {str(msg)[:80]}")
+        max_step = max(max_step, msg["step"])
         for name, value in msg["values"].items():
-            if value is not None and math.isfinite(value):
+            if isinstance(value, (int, float)) and math.isfinite(value):
                 last[name] = float(value)
     row["steps"] = max_step + 1
     row.update(last)
@@ -157,15 +160,26 @@ def episode_row(mcap_path: Path, root: Path) -> dict[str, Any]:
 
 
 def list_episodes(root: str | Path):
-    """A pandas DataFrame, one row per `*.mcap` under `root` (sorted by name)."""
+    """A pandas DataFrame, one row per `*.mcap` under `root` (sorted by name).
+
+    A file that is not a readable episode gets a row whose status says why, instead of stopping the list.
+    """
     import pandas as pd
     from tqdm import tqdm
+
+    from trtm_bench.log.read import EpisodeFileError
 
     root = Path(root)
     if not root.is_dir():
         raise NotADirectoryError(f"{root}: not a folder of episodes")
     files = sorted(root.rglob("*" + SUFFIXES["mcap"]))
-    rows = [episode_row(p, root) for p in tqdm(files, desc="episodes", unit="file", disable=None)]
+    rows = []
+    for path in tqdm(files, desc="episodes", unit="file", disable=None):
+        try:
+            rows.append(episode_row(path, root))
+        except EpisodeFileError as exc:
+            rows.append({"episode": str(path.relative_to(root).with_suffix("")), "status": f"error: {exc}",
+                         "steps": 0})
     return pd.DataFrame(rows, columns=None if rows else ["episode", "status", "steps"])
 
 

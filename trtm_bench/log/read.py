@@ -15,7 +15,6 @@ complete record (the writer's last flush, at worst) is read and `complete` is Fa
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import struct
 import subprocess
@@ -345,9 +344,8 @@ def rerun_cli() -> str:
 def verify_rrd(path: str | Path, *, check_footers: bool = True, timeout_s: float = 60.0) -> str:
     """Run `rerun rrd verify` on the file; return its report, raise EpisodeFileError if it fails."""
     path = Path(path)
-    env = dict(os.environ, RERUN_ANALYTICS="0")
     proc = subprocess.run([rerun_cli(), "rrd", "verify", f"--check-footers={str(check_footers).lower()}",
-                           str(path)], capture_output=True, text=True, timeout=timeout_s, env=env)
+                           str(path)], capture_output=True, text=True, timeout=timeout_s)
     report = (proc.stdout + proc.stderr).strip()
     if proc.returncode != 0:
         raise EpisodeFileError(f"{path}: `rerun rrd verify` failed: {report}")
