@@ -18,8 +18,8 @@ pytest.importorskip("foxglove")
 pytest.importorskip("rerun")
 pytest.importorskip("mcap")
 
-from trtm_bench.log import HIDDEN_RGBA, VISIBLE_RGBA, Episode  # noqa: E402
-from trtm_bench.log.cli import (  # noqa: E402
+from trtm_bench.log import HIDDEN_RGBA, VISIBLE_RGBA, Episode
+from trtm_bench.log.cli import (
     free_port,
     group_alive,
     list_episodes,
@@ -28,7 +28,7 @@ from trtm_bench.log.cli import (  # noqa: E402
     stop_viewer,
     viewer_command,
 )
-from trtm_bench.log.read import (  # noqa: E402
+from trtm_bench.log.read import (
     EpisodeFileError,
     TruncatedEpisodeError,
     mcap_messages,
@@ -204,8 +204,8 @@ def test_rrd_verifies_and_reads_back_entities_counts_and_values(episode):
     verts = rrd_values(path, "/meshes/simulated", "Mesh3D:vertex_positions")[3][2]
     np.testing.assert_allclose(np.array(verts), trial["steps"][3]["vertices"], atol=1e-6)
     colors = rrd_values(path, "/meshes/simulated", "Mesh3D:vertex_colors")[3][2]
-    packed = lambda c: (c[0] << 24) | (c[1] << 16) | (c[2] << 8) | c[3]  # noqa: E731  Rerun's 0xRRGGBBAA
-    assert colors == [packed(VISIBLE_RGBA) if v else packed(HIDDEN_RGBA) for v in trial["steps"][3]["visible"]]
+    blue, red = (_rgba_u32(VISIBLE_RGBA), _rgba_u32(HIDDEN_RGBA))
+    assert colors == [blue if v else red for v in trial["steps"][3]["visible"]]
     elbow = rrd_values(path, "/robot/joint_positions/elbow", "Scalars:scalars")
     np.testing.assert_allclose([v[0] for _, _, v in elbow], [st["q"][1] for st in trial["steps"]])
     [(step, _, text)] = rrd_values(path, "/episode/metadata", "TextDocument:text")
@@ -214,6 +214,12 @@ def test_rrd_verifies_and_reads_back_entities_counts_and_values(episode):
     [fmt] = rrd_values(path, "/camera/depth", "DepthImage:format")[2][2]
     assert (fmt["width"], fmt["height"]) == (8, 6)
     np.testing.assert_array_equal(np.frombuffer(bytes(buffer), "<f4").reshape(6, 8), trial["steps"][2]["depth"])
+
+
+def _rgba_u32(rgba: tuple[int, int, int, int]) -> int:
+    """Rerun's packed colour, 0xRRGGBBAA."""
+    r, g, b, a = rgba
+    return (r << 24) | (g << 16) | (b << 8) | a
 
 
 def _cut(src: Path, dst: Path, fraction: float) -> Path:
@@ -262,7 +268,7 @@ os.kill(os.getpid(), signal.SIGKILL)
 def test_killed_writer_leaves_files_readable_up_to_last_flush(tmp_path):
     stem = tmp_path / "000007"
     proc = subprocess.run([sys.executable, "-c", KILLED_TRIAL, str(stem)], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, check=False)
     assert proc.returncode == -9 and "flushed" in proc.stdout, proc.stderr
     with pytest.raises(TruncatedEpisodeError):
         read_mcap(stem.with_suffix(".mcap"))

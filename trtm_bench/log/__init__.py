@@ -26,6 +26,19 @@ from trtm_bench.log.events import (
 )
 
 __all__ = [
-    "Begin", "Episode", "Event", "Grippers", "Groups", "HIDDEN_RGBA", "Joints", "Mesh", "Metrics",
-    "Observation", "Params", "SUFFIXES", "VISIBLE_RGBA", "WRITERS", "Writer",
+    "HIDDEN_RGBA",
+    "SUFFIXES",
+    "VISIBLE_RGBA",
+    "WRITERS",
+    "Begin",
+    "Episode",
+    "Event",
+    "Grippers",
+    "Groups",
+    "Joints",
+    "Mesh",
+    "Metrics",
+    "Observation",
+    "Params",
+    "Writer",
 ]

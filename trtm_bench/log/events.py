@@ -20,9 +20,10 @@ import importlib
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol, Self
 
 import numpy as np
 
@@ -233,7 +234,7 @@ class Episode:
         self._emit(Begin(metadata=metadata, urdf=self.urdf))
 
     # -- context manager -------------------------------------------------------------------------
-    def __enter__(self) -> Episode:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -341,7 +342,7 @@ class Episode:
         for w in getattr(self, "_writers", []):
             try:
                 w.close()
-            except Exception as exc:  # close the others before reporting
+            except Exception as exc:  # noqa: BLE001  close the others before reporting
                 errors.append(exc)
         self._writers = []
         if errors:

@@ -77,7 +77,7 @@ _GRIPPER_DIAMETER_M = 0.03
 
 
 def _ns(sim_time: float) -> int:
-    return int(round(sim_time * 1e9))
+    return round(sim_time * 1e9)
 
 
 def _nan_to_none(obj: Any) -> Any:

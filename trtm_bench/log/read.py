@@ -345,7 +345,7 @@ def verify_rrd(path: str | Path, *, check_footers: bool = True, timeout_s: float
     """Run `rerun rrd verify` on the file; return its report, raise EpisodeFileError if it fails."""
     path = Path(path)
     proc = subprocess.run([rerun_cli(), "rrd", "verify", f"--check-footers={str(check_footers).lower()}",
-                           str(path)], capture_output=True, text=True, timeout=timeout_s)
+                           str(path)], check=False, capture_output=True, text=True, timeout=timeout_s)
     report = (proc.stdout + proc.stderr).strip()
     if proc.returncode != 0:
         raise EpisodeFileError(f"{path}: `rerun rrd verify` failed: {report}")
