@@ -299,6 +299,19 @@ def test_writers_are_independent_and_pluggable(tmp_path):
         ep.metrics(0, 0.0, {"x": 1.0})
     assert (tmp_path / "only_mcap.mcap").exists() and not (tmp_path / "only_mcap.rrd").exists()
 
+    # Two episodes open at once in one process keep their streams apart.
+    first, second = Episode(tmp_path / "a", metadata={}), Episode(tmp_path / "b", metadata={})
+    for s in range(3):
+        first.metrics(s, 0.1 * s, {"x": 1.0})
+    for s in range(5):
+        second.metrics(s, 0.1 * s, {"y": 1.0})
+    first.close()
+    second.close()
+    assert read_mcap(tmp_path / "a.mcap").message_counts == {"/episode": 1, "/metrics": 3}
+    assert read_mcap(tmp_path / "b.mcap").message_counts == {"/episode": 1, "/metrics": 5}
+    assert read_rrd(tmp_path / "a.rrd").rows == {"/metrics/x": 3}
+    assert read_rrd(tmp_path / "b.rrd").rows == {"/metrics/y": 5}
+
     class Collect:
         def __init__(self):
             self.events, self.flushes, self.closed = [], 0, False
