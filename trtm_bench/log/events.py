@@ -140,7 +140,11 @@ def _writer_class(name: str) -> type:
     if name not in WRITERS:
         raise ValueError(f"unknown episode writer {name!r}; expected one of {sorted(WRITERS)}")
     module, cls = WRITERS[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except ModuleNotFoundError as exc:
+        raise ModuleNotFoundError(f"episode writer {name!r} needs the package {exc.name!r} "
+                                  f"(pip install 'trtm-bench[log]')") from exc
 
 
 def _json_ready(values: dict[str, Any], what: str) -> dict[str, Any]:
