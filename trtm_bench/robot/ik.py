@@ -39,6 +39,8 @@ class IKOptions:
     axis_weight: metres the axis error counts as per radian.
     posture_gain: null-space pull towards the rest posture per step (0..1).
     soft_axis_rate: largest correction of a soft axis per step, rad.
+    elbow_gain: null-space push of the elbow (joint 4) away from the body's mid-plane per step, m
+        (keeps the two arms from folding across each other).
     """
 
     tol_pos: float = 1e-4
@@ -51,6 +53,7 @@ class IKOptions:
     axis_weight: float = 0.1
     posture_gain: float = 0.05
     soft_axis_rate: float = 0.5
+    elbow_gain: float = 0.0
 
 
 @dataclass
@@ -89,6 +92,10 @@ class ArmIK:
         self.data = robot.model.createData()
         self.q_full = robot.home.copy()
         self.rest = robot.home[self.arm.idx_q].copy() if rest is None else np.asarray(rest, float)
+        self.elbow_frame = robot.model.getFrameId(f"yumi_link_4_{arm}")
+        side = -1.0 if arm == "r" else 1.0
+        # Outwards: the body's -y for the right arm, +y for the left, in the world.
+        self.outward = side * np.array([-np.sin(robot.base_yaw), np.cos(robot.base_yaw), 0.0])
 
     # --- kinematics of this arm alone -------------------------------------------------------------
     def fk(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +115,20 @@ class ArmIK:
         m = self.data.oMf[self.arm.tcp_frame]
         jac = pin.getFrameJacobian(self.model, self.data, self.arm.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
         return m.translation.copy(), m.rotation[:, 2].copy(), jac[:, self.arm.idx_v]
+
+    def _elbow_jacobian(self) -> np.ndarray:
+        """Translational Jacobian `[3, 7]` of the elbow, after `_kinematics` at the current q."""
+        pin = self._pin
+        jac = pin.getFrameJacobian(self.model, self.data, self.elbow_frame, pin.LOCAL_WORLD_ALIGNED)
+        return jac[:3, self.arm.idx_v]
+
+    def elbow_offset(self, q_arm: np.ndarray) -> float:
+        """How far out of the body's mid-plane the elbow is at `q_arm [7]`, m (larger = further out)."""
+        pin = self._pin
+        self.q_full[self.arm.idx_q] = q_arm
+        pin.forwardKinematics(self.model, self.data, self.q_full)
+        p = pin.updateFramePlacement(self.model, self.data, self.elbow_frame).translation
+        return float((p - np.asarray(self.robot.base_xyz)) @ self.outward)
 
     @staticmethod
     def _axis_task(z: np.ndarray, jac_w: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -182,6 +203,8 @@ class ArmIK:
                     null = null @ (np.eye(n) - p2 @ j2n)
                 if o.posture_gain > 0:
                     dq = dq + null @ (o.posture_gain * (self.rest - q) * free)
+                if o.elbow_gain > 0:
+                    dq = dq + null @ (o.elbow_gain * (self._elbow_jacobian().T @ self.outward) * free)
                 blocked = ((q <= lower + 1e-12) & (dq < 0)) | ((q >= upper - 1e-12) & (dq > 0))
                 if not (blocked & free).any():
                     break

@@ -38,7 +38,7 @@ class TrajectoryOptions:
     than this from straight down is reported; tol_report: a frame counts as reached within this, m.
     """
 
-    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01)
+    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.002)
     attempts: int = 3
     grasp_restarts: int = 16
     stretch_restarts: int = 1
@@ -96,6 +96,7 @@ class JointTrajectory:
         ok: `[T, G]` bool, reached within `tol_report`; pos_error: `[T, G]` m; tilt: `[T, G]` rad from down.
         arms: `[G]` the arm ('r' or 'l') that carries each gripper; joint_names: `[nq]`.
         reasons: `[T][G]` '' where reached, else 'beyond_reach' or 'joint_limits'.
+        collisions: the checker's report along q (`trtm_bench.robot.check.CollisionReport`), or None.
     """
 
     q: np.ndarray
@@ -110,6 +111,7 @@ class JointTrajectory:
     joint_names: tuple[str, ...]
     reasons: list[list[str]]
     report: TrajectoryReport
+    collisions: Any = None  # a `trtm_bench.robot.check.CollisionReport` when a checker was given
 
     @property
     def n_frames(self) -> int:
@@ -128,6 +130,18 @@ def default_arms(first_points: np.ndarray) -> tuple[str, ...]:
     if g == 2:
         return ("r", "l") if first_points[0, 1] <= first_points[1, 1] else ("l", "r")
     raise ValueError(f"solve_trajectory: the YuMi has two arms, got {g} grippers")
+
+
+def order_fling_picks(robot: YuMi, pick_a: np.ndarray, pick_b: np.ndarray,
+                      centre_xy: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """The two pick points in the order for `trtm_bench.cloth.actions.fling` whose pull-back stroke
+    heads towards the robot (the stroke lays the cloth along -normal, normal = z x (b - a)); the
+    other order lays it away from the robot, mostly out of reach."""
+    a, b = np.asarray(pick_a, float), np.asarray(pick_b, float)
+    axis = (b - a)[:2]
+    normal = np.array([-axis[1], axis[0]])
+    to_robot = np.asarray(robot.base_xyz[:2]) - np.asarray(centre_xy, float)
+    return (a, b) if float(-normal @ to_robot) >= 0 else (b, a)
 
 
 def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first: np.ndarray, frame_dt: float):
@@ -161,30 +175,37 @@ def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first:
 
 def _first_frames(ik: ArmIK, target: np.ndarray, q_rest: np.ndarray, opts: TrajectoryOptions) -> list[np.ndarray]:
     """Candidate solutions for the first frame, best first: pointing straight down where possible
-    (a grasp from above), distinct from each other; the rest posture's own solution comes first."""
+    (a grasp from above), then with the elbow furthest out; distinct from each other."""
     found: list[tuple[float, np.ndarray]] = []
     starts = [q_rest] + [ik.rng.uniform(ik.arm.lower, ik.arm.upper) for _ in range(opts.grasp_restarts)]
+    elbow = IKOptions(**{**ik.options.__dict__, "elbow_gain": 0.02})
     for s in starts:
-        res = ik.solve(target, q0=s, axis=DOWN, restarts=0, classify=False)
+        ik.options, plain = elbow, ik.options
+        try:
+            res = ik.solve(target, q0=s, axis=DOWN, restarts=0, classify=False)
+        finally:
+            ik.options = plain
         if not res.ok:
             res = ik.solve(target, q0=s, soft_axis=DOWN, restarts=0, classify=False)
         if res.pos_error > ik.options.tol_pos:
             continue
         if all(np.abs(res.q - f[1]).max() > 0.3 for f in found):
             found.append((res.axis_error, res.q))
-        if len(found) >= opts.attempts and found[0][0] <= ik.options.tol_axis:
-            break
-    found.sort(key=lambda f: f[0] > np.radians(opts.max_grasp_tilt_deg))  # stable: keeps start order
+    # Pointing down first, then elbows furthest out (arms folded across each other collide).
+    found.sort(key=lambda f: (f[0] > np.radians(opts.max_grasp_tilt_deg), -ik.elbow_offset(f[1])))
     return [f[1] for f in found[: opts.attempts]] or [q_rest]
 
 
 def solve_trajectory(robot: YuMi, gripper_positions: np.ndarray, frame_dt: float,
                      arms: Sequence[str] | None = None, active: np.ndarray | None = None,
-                     options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0) -> JointTrajectory:
+                     options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0,
+                     checker: Any = None) -> JointTrajectory:
     """Joint trajectories that carry the grippers along `gripper_positions [T, G, 3]` (m, world; G = 1
     or 2, sampled every `frame_dt` s) with arm `arms[g]` per gripper (default: `default_arms`, then the
     swapped assignment if it reaches more frames). `active [T, G]` (default: all held) closes the
     fingers of a holding gripper and opens the rest. Unused arms stay at `robot.home`.
+    `checker`: anything with `check_trajectory(q) -> CollisionReport` (a `check.BulletRobot`); its report
+    is attached as `collisions` and counts when choosing the arm assignment.
     """
     pos = np.asarray(gripper_positions, float)
     if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
@@ -201,20 +222,30 @@ def solve_trajectory(robot: YuMi, gripper_positions: np.ndarray, frame_dt: float
         arms = tuple(arms)
         if len(arms) != g or any(a not in ARMS for a in arms) or len(set(arms)) != g:
             raise ValueError(f"solve_trajectory: arms must name {g} distinct arms of {ARMS}, got {arms}")
-        return _solve_assigned(robot, pos, frame_dt, arms, act, options, seed)
+        return _checked(_solve_assigned(robot, pos, frame_dt, arms, act, options, seed), checker)
     first = default_arms(pos[0])
-    best = _solve_assigned(robot, pos, frame_dt, first, act, options, seed)
-    if not best.report.ok:
+    best = _checked(_solve_assigned(robot, pos, frame_dt, first, act, options, seed), checker)
+    if not best.report.ok or (best.collisions is not None and not best.collisions.ok):
         swapped = tuple("l" if a == "r" else "r" for a in first)
-        other = _solve_assigned(robot, pos, frame_dt, swapped, act, options, seed)
-        if _rank(other) < _rank(best):
+        other = _checked(_solve_assigned(robot, pos, frame_dt, swapped, act, options, seed), checker)
+        if _rank(other, options.max_grasp_tilt_deg) < _rank(best, options.max_grasp_tilt_deg):
             best = other
     return best
 
 
-def _rank(jt: JointTrajectory) -> tuple[int, int, float]:
+def _checked(jt: JointTrajectory, checker: Any) -> JointTrajectory:
+    if checker is not None:
+        jt.collisions = checker.check_trajectory(jt.q)
+    return jt
+
+
+def _rank(jt: JointTrajectory, max_tilt_deg: float) -> tuple[int, int, int, int]:
+    """What makes one arm assignment better than another: fewer unreached frames, colliding frames
+    (arms that hit each other are worse than a pause to reconfigure), jumps, tilted grasps (not
+    speed: the swapped assignment crosses the arms, and is taken only when it does better on these)."""
     r = jt.report
-    return (sum(r.unreached), r.discontinuities, r.time_scale)
+    hits = 0 if jt.collisions is None else len(jt.collisions.table_frames) + len(jt.collisions.arm_frames)
+    return (sum(r.unreached), hits, r.discontinuities, sum(d > max_tilt_deg for d in r.grasp_tilt_deg))
 
 
 def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[str, ...], act: np.ndarray,
@@ -299,7 +330,8 @@ def _step_ratio(q: np.ndarray, vmax: np.ndarray, frame_dt: float) -> np.ndarray:
 
 
 def solve_gripper_trajectory(robot: YuMi, trajectory, index: int = 0, arms: Sequence[str] | None = None,
-                             options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0) -> JointTrajectory:
+                             options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0,
+                             checker: Any = None) -> JointTrajectory:
     """`solve_trajectory` for cloth `index` of a `trtm_bench.cloth.trajectory.GripperTrajectory`, over its
     own programme (`lengths[index]` frames)."""
     b = trajectory.batch_size
@@ -308,7 +340,8 @@ def solve_gripper_trajectory(robot: YuMi, trajectory, index: int = 0, arms: Sequ
     n = int(trajectory.lengths[index])
     pos = np.transpose(trajectory.positions[index, :, :n], (1, 0, 2))
     act = trajectory.active[index, :, :n].T
-    return solve_trajectory(robot, pos, trajectory.frame_dt, arms=arms, active=act, options=options, seed=seed)
+    return solve_trajectory(robot, pos, trajectory.frame_dt, arms=arms, active=act, options=options, seed=seed,
+                            checker=checker)
 
 
 def reached_gripper_trajectory(trajectory, solutions: Sequence[JointTrajectory], retime: bool = False):

@@ -151,7 +151,7 @@ def make_urdf(base_xyz: tuple[float, float, float] = BASE_XYZ, base_yaw: float =
                 f'<origin xyz="0 {_f(sign * 0.0065)} {_f(FINGER_BASE_Z)}" rpy="0 0 0"/><axis xyz="0 {_f(sign)} 0"/>'
                 f'<limit lower="0" upper="{_f(FINGER_TRAVEL)}" effort="20" velocity="{_f(FINGER_VELOCITY)}"/></joint>')
         tcp = f"gripper_{arm}_tcp"
-        parts.append(f'<link name="{tcp}"/>')
+        parts.append(f'<link name="{tcp}">{_inertial(0.001)}</link>')
         parts.append(f'<joint name="{tcp}_joint" type="fixed"><parent link="{gb}"/><child link="{tcp}"/>'
                      f'<origin xyz="0 0 {_f(TCP_Z)}" rpy="0 0 0"/></joint>')
     parts.append("</robot>\n")
@@ -260,6 +260,15 @@ class YuMi:
         """A uniform configuration inside the limits (shrunk by `margin` rad/m each side): `[nq]`."""
         lo, hi = self.lower + margin, self.upper - margin
         return rng.uniform(lo, hi)
+
+    def solve_trajectory(self, gripper_positions: np.ndarray, frame_dt: float, arms=None, active=None,
+                         options=None, seed: int = 0, checker=None):
+        """Joint trajectory carrying the grippers along `gripper_positions [T, G, 3]`: see
+        `trtm_bench.robot.trajectory.solve_trajectory`."""
+        from trtm_bench.robot.trajectory import TrajectoryOptions, solve_trajectory
+
+        return solve_trajectory(self, gripper_positions, frame_dt, arms=arms, active=active,
+                                options=options or TrajectoryOptions(), seed=seed, checker=checker)
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Whether each configuration of `q [..., nq]` is inside the position limits: `[...]` bool."""

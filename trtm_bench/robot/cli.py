@@ -1,0 +1,136 @@
+"""`trtm-bench robot ...`: write the model's URDF; check reach, limits and collisions on random actions."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _base(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres, got {text!r}") from None
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def cmd_urdf(args: argparse.Namespace) -> int:
+    from trtm_bench.io import atomic_write_text
+    from trtm_bench.robot.yumi import make_urdf
+
+    atomic_write_text(args.out, make_urdf(args.base))
+    print(f"{args.out}: YuMi-like model, body at {args.base}")
+    return 0
+
+
+def rest_cloth(template_name: str) -> tuple[Any, np.ndarray]:
+    """A template and its flat rest vertices on the table (`[V, 3]` m), as the simulator lays it."""
+    from trtm_bench.cloth.params import ClothParams
+    from trtm_bench.cloth.templates import get_template
+
+    template = get_template(template_name)
+    p = ClothParams()
+    return template, template.vertices_rest + np.array([0.0, 0.0, p.table_height + p.thickness / 2])
+
+
+def run_check(action: str, trials: int, seed: int = 0, template_name: str = "template_square", min_pick_distance: float = 0.15,
+              fk_configurations: int = 100, stride: int = 2) -> dict[str, Any]:
+    """Random `action` trials ('fling' or 'pick_place') on a flat cloth through the robot: per trial the
+    trajectory report and the collision report (every `stride`-th frame), plus Pinocchio-vs-pybullet
+    forward kinematics over `fk_configurations` random ones."""
+    from tqdm import tqdm
+
+    from trtm_bench.cloth.actions import fling, pick_place
+    from trtm_bench.robot.check import BulletRobot, fk_agreement
+    from trtm_bench.robot.trajectory import order_fling_picks, solve_gripper_trajectory
+    from trtm_bench.robot.yumi import YuMi
+
+    if action not in ("fling", "pick_place"):
+        raise ValueError(f"robot check: action must be 'fling' or 'pick_place', got {action!r}")
+    rng = np.random.default_rng(seed)
+    robot = YuMi()
+    template, vertices = rest_cloth(template_name)
+    fk = fk_agreement(robot, np.stack([robot.random_configuration(rng) for _ in range(fk_configurations)]))
+    rows = []
+    with BulletRobot(robot, stride=stride) as bullet:
+        for i in tqdm(range(trials), desc=f"robot {action}", unit="trial", disable=None):
+            if action == "fling":
+                while True:
+                    a, b = vertices[rng.integers(len(vertices)), :2], vertices[rng.integers(len(vertices)), :2]
+                    if np.linalg.norm(a - b) >= min_pick_distance:
+                        break
+                a, b = order_fling_picks(robot, a, b)
+                traj, params = fling(vertices, template, a, b)
+                params["picks_xy"] = [a.tolist(), b.tolist()]
+            else:
+                a = vertices[rng.integers(len(vertices)), :2]
+                angle = rng.uniform(0, 2 * np.pi)
+                b = a + rng.uniform(0.05, 0.2) * np.array([np.cos(angle), np.sin(angle)])
+                traj, params = pick_place(vertices, template, a, b)
+            jt = solve_gripper_trajectory(robot, traj, seed=seed + i, checker=bullet)
+            col = jt.collisions
+            rows.append({"trial": i, **params, **jt.report.metrics(), **col.metrics(),
+                         "messages": jt.report.messages})
+    return {"action": action, "trials": trials, "seed": seed, "base_xyz": list(robot.base_xyz),
+            "fk_agreement": fk, "rows": rows}
+
+
+def format_check(report: dict[str, Any]) -> str:
+    """The check report as a text table and a summary line."""
+    head = f"{'trial':>5} {'ok':>3} {'arms':>4} {'unreached':>9} {'jumps':>5} {'time x':>6} {'tilt deg':>8} " \
+           f"{'table':>5} {'arm-arm':>7} {'min arm m':>9}"
+    lines = [head]
+    for r in report["rows"]:
+        lines.append(f"{r['trial']:>5} {'y' if r['robot_ok'] else 'n':>3} {r['robot_arms']:>4} "
+                     f"{r['robot_unreached_frames']:>9} {r['robot_discontinuities']:>5} {r['robot_time_scale']:>6.2f} "
+                     f"{r['robot_max_grasp_tilt_deg']:>8.1f} {r['robot_table_collision_frames']:>5} "
+                     f"{r['robot_arm_collision_frames']:>7} {r['robot_min_arm_distance_m']:>9.3f}")
+    rows = report["rows"]
+    n = max(len(rows), 1)
+    fk = report["fk_agreement"]
+    lines.append(f"{report['action']}: {sum(r['robot_ok'] for r in rows)}/{len(rows)} reached within limits, "
+                 f"{sum(r['robot_collision_free'] for r in rows)}/{len(rows)} collision-free, "
+                 f"median time scale {np.median([r['robot_time_scale'] for r in rows]) if rows else 0:.2f}; "
+                 f"FK Pinocchio vs pybullet: {fk['max_position_error_m']:.1e} m over {fk['configurations']} "
+                 f"configurations ({n} trials)")
+    return "\n".join(lines)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from trtm_bench.io import atomic_write_json
+
+    report = run_check(args.action, args.trials, seed=args.seed, template_name=args.template,
+                       min_pick_distance=args.min_pick_distance)
+    if args.json:
+        atomic_write_json(args.json, report)
+    print(format_check(report))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `robot urdf` and `robot check` to the `trtm-bench` subcommands."""
+    robot = sub.add_parser("robot", help="the dual-arm YuMi-like model: URDF, reach and collision checks")
+    rsub = robot.add_subparsers(dest="robot_command", required=True)
+    from trtm_bench.robot.yumi import BASE_XYZ
+
+    urdf = rsub.add_parser("urdf", help="write the model's URDF (placed in the trial world)")
+    urdf.add_argument("--out", required=True, help="URDF file to write")
+    urdf.add_argument("--base", type=_base, default=BASE_XYZ, help="body frame x,y,z in the trial world, m")
+    urdf.set_defaults(func=cmd_urdf)
+
+    check = rsub.add_parser("check", help="random actions on a flat cloth: reach, limits, time scale, collisions")
+    check.add_argument("--action", choices=("fling", "pick_place"), default="fling")
+    check.add_argument("--trials", type=int, default=10)
+    check.add_argument("--seed", type=int, default=0)
+    check.add_argument("--template", default="template_square")
+    check.add_argument("--min-pick-distance", type=float, default=0.15,
+                       help="fling picks at least this far apart, m (closer grippers collide)")
+    check.add_argument("--json", help="write the full report (per-trial metrics and messages) here")
+    check.set_defaults(func=cmd_check)
