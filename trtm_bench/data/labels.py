@@ -474,10 +474,15 @@ def read_cvat(path: str | Path, by_order: bool = False) -> tuple[list[RawLabel],
     path = Path(path)
     file = str(path)
     try:
-        root = ET.parse(path).getroot()
+        data = path.read_bytes()
     except OSError as exc:
         raise LabelError(file, None, None, f"cannot read ({exc})") from exc
-    except ET.ParseError as exc:
+    if b"<!ENTITY" in data or b"<!DOCTYPE" in data:
+        # entity expansion is how XML files attack their readers; CVAT writes no DTD
+        raise LabelError(file, None, None, "DTD or entity declarations are not accepted")
+    try:
+        root = ET.fromstring(data)
+    except (ET.ParseError, LookupError, ValueError) as exc:  # LookupError: an unknown declared encoding
         raise LabelError(file, None, None, f"not valid XML ({exc})") from exc
     if root.tag != "annotations":
         raise LabelError(file, None, "<annotations>", f"root element is <{root.tag}>, expected <annotations>")
@@ -588,7 +593,7 @@ def write_trtm(folder: str | Path, labels: Iterable[RawLabel]) -> list[Path]:
         rows = []
         for j in range(N_KEYPOINTS):
             if label.visible[j] and np.all(np.isfinite(label.xy[j])):
-                rows.append(f"{label.xy[j, 0]!r} {label.xy[j, 1]!r} 1")
+                rows.append(f"{float(label.xy[j, 0])!r} {float(label.xy[j, 1])!r} 1")
             else:
                 rows.append("0 0 0")
         path = Path(folder) / f"{m.group(1)}.real_keypoint.txt"
