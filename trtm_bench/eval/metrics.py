@@ -1,0 +1,233 @@
+"""Reconstruction metrics of the paper (Eq. 9-12, Sec. V-A, Table 1) and the manipulation scores.
+
+Every function returns one value per sample (`[B]`), so means and bootstrap intervals are taken
+by the caller; inputs may be numpy arrays or torch tensors (computed in float64 torch on CPU).
+Positions are metres in one frame (the registered image-centred frame, z up, table at z = 0);
+results are in the units of Table 1: mm for positions, % for flags and silhouettes.
+
+- L_vtx,f / L_key,f: the share of vertices / keypoints whose visible flag (Eq. 7) is wrong, %.
+- L_vtx,p / L_key,p: Eq. 9 / 10, the mean over vertices of the L1 norm |dx| + |dy| + |dz|, mm
+  (`coordinate_mean=True` gives the authors' code's mean over coordinates too, 1/3 of that).
+- L_sil: Eq. 11, sum_p (S~_p - S^_p)^2 / ||S^||^2, %; for binary silhouettes the pixels where
+  exactly one of the two is cloth, over the observed cloth area.
+- L_cham: the square root of Eq. 12 (the mean over observed depth points of the squared distance to
+  the nearest predicted vertex), so that it is a length in mm as Table 1 prints it.
+- T_loss: Eq. 8 without L_vtx,p and L_regu in the table's units, L_key,p + 0.5 L_sil + 0.5 L_cham;
+  this reproduces the paper's own T_loss row from its other rows (e.g. 12.6 + 2.9 + 3.65 = 19.2).
+
+The square template is symmetric under quarter turns, so "corner 0" of a prediction may be any
+corner of the labelled cloth: position metrics take, per sample, the best of the template's
+re-indexings (`model.symmetry.grid_rotations`), and the flag error of the same metric family is
+counted under that same re-indexing (never chosen separately, which would flatter it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from trtm_bench.model.symmetry import grid_rotations
+
+# Eq. 8 weights that T_loss keeps (lambda_s, lambda_c; lambda_k = 1).
+T_LOSS_WEIGHTS = {"L_key_p": 1.0, "L_sil": 0.5, "L_cham": 0.5}
+METRICS = ("L_vtx_f", "L_vtx_p", "L_key_f", "L_key_p", "L_sil", "L_cham", "T_loss")
+UNITS = {"L_vtx_f": "%", "L_vtx_p": "mm", "L_key_f": "%", "L_key_p": "mm", "L_sil": "%", "L_cham": "mm",
+         "T_loss": "mm + 0.5 % + 0.5 mm"}
+
+
+def _t(x) -> torch.Tensor:
+    return x.detach().to("cpu", torch.float64) if isinstance(x, torch.Tensor) else torch.as_tensor(
+        np.asarray(x, dtype=np.float64))
+
+
+def _b(x) -> torch.Tensor:
+    return x.detach().to("cpu").bool() if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x, dtype=bool))
+
+
+def _masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean over the last axis where `mask`; NaN where a row has no valid entry. `[B, K]` -> `[B]`."""
+    if mask is None:
+        return values.mean(-1)
+    m = mask.to(values.dtype)
+    n = m.sum(-1)
+    out = (torch.where(mask, values, torch.zeros_like(values))).sum(-1) / n.clamp_min(1.0)
+    return torch.where(n > 0, out, torch.full_like(out, float("nan")))
+
+
+def flag_error(pred_visible, gt_visible, mask=None) -> torch.Tensor:
+    """Returns the share of wrong visible flags per sample, % (L_vtx,f / L_key,f).
+
+    Shapes: pred_visible, gt_visible `[B, K]` bool, mask `[B, K]` bool (flags known) -> `[B]`.
+    """
+    p, g = _b(pred_visible), _b(gt_visible)
+    if p.shape != g.shape:
+        raise ValueError(f"flag shapes differ: prediction {tuple(p.shape)}, ground truth {tuple(g.shape)}")
+    return 100.0 * _masked_mean((p != g).double(), None if mask is None else _b(mask))
+
+
+def position_error_mm(pred_m, gt_m, mask=None, coordinate_mean: bool = False) -> torch.Tensor:
+    """Returns the mean per-point L1 distance per sample, mm (Eq. 9 / 10).
+
+    The L1 norm sums |dx| + |dy| + |dz|; `coordinate_mean` divides by 3 (the authors' code).
+    Points where `mask` is False (or the ground truth is NaN) are left out; a sample with none is NaN.
+
+    Shapes: pred_m, gt_m `[B, K, 3]` metres, mask `[B, K]` bool -> `[B]` mm.
+    """
+    p, g = _t(pred_m), _t(gt_m)
+    if p.shape != g.shape:
+        raise ValueError(f"point shapes differ: prediction {tuple(p.shape)}, ground truth {tuple(g.shape)}")
+    valid = torch.isfinite(g).all(-1)
+    if mask is not None:
+        valid &= _b(mask)
+    d = (p - torch.nan_to_num(g)).abs().sum(-1)
+    if coordinate_mean:
+        d = d / p.shape[-1]
+    return 1000.0 * _masked_mean(d, valid)
+
+
+def square_symmetries(n_vertices: int) -> torch.Tensor:
+    """Returns the re-indexings of a square grid template under quarter turns: `[4, V]` int64."""
+    side = int(round(n_vertices ** 0.5))
+    if side * side != n_vertices:
+        raise ValueError(f"a square grid template needs a square vertex count, got {n_vertices}")
+    return grid_rotations(side)
+
+
+def best_reindexing(pred_m, gt_m, symmetries: torch.Tensor, subset=None, mask=None,
+                    coordinate_mean: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Returns, per sample, the symmetry re-indexing of the prediction with the least position error.
+
+    `pred[:, symmetries[k]]` is the prediction re-indexed by symmetry k; with `subset` (vertex
+    indices, e.g. the keypoints) only those re-indexed vertices are compared with `gt_m`.
+    A sample whose error is NaN for every k (nothing labelled) keeps k = 0.
+
+    Shapes: pred_m `[B, V, 3]`, gt_m `[B, K, 3]` (K = V without subset), symmetries `[S, V]`,
+    subset `[K]`, mask `[B, K]` -> k `[B]` int64, error `[B]` mm.
+    """
+    p = _t(pred_m)
+    errs = []
+    for perm in symmetries:
+        cand = p[:, perm]
+        if subset is not None:
+            cand = cand[:, torch.as_tensor(np.asarray(subset), dtype=torch.int64)]
+        errs.append(position_error_mm(cand, gt_m, mask, coordinate_mean))
+    stack = torch.stack(errs, dim=1)  # [B, S]
+    k = torch.nan_to_num(stack, nan=float("inf")).argmin(dim=1)
+    return k, stack[torch.arange(len(k)), k]
+
+
+def _reindex(x: torch.Tensor, symmetries: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
+    if symmetries is None:
+        return x
+    return torch.stack([x[b, symmetries[int(k[b])]] for b in range(x.shape[0])])
+
+
+@dataclass(frozen=True)
+class PairMetrics:
+    """Position (mm) and flag (%) errors of one metric family, per sample, and the re-indexing used."""
+
+    position_mm: torch.Tensor   # [B]
+    flag_pct: torch.Tensor      # [B]
+    symmetry: torch.Tensor      # [B] int64
+
+
+def vertex_metrics(pred_m, pred_visible, gt_m, gt_visible, symmetries: torch.Tensor | None = None,
+                   coordinate_mean: bool = False) -> PairMetrics:
+    """Returns L_vtx,p (mm) and L_vtx,f (%) per sample, at the best symmetry re-indexing by L_vtx,p.
+
+    Shapes: pred_m, gt_m `[B, V, 3]` metres; pred_visible, gt_visible `[B, V]` bool; symmetries `[S, V]`.
+    """
+    p, vis = _t(pred_m), _b(pred_visible)
+    if symmetries is None:
+        k = torch.zeros(p.shape[0], dtype=torch.int64)
+        pos = position_error_mm(p, gt_m, None, coordinate_mean)
+    else:
+        k, pos = best_reindexing(p, gt_m, symmetries, None, None, coordinate_mean)
+    return PairMetrics(pos, flag_error(_reindex(vis, symmetries, k), gt_visible), k)
+
+
+def keypoint_metrics(pred_m, pred_visible, gt_keypoints_m, gt_keypoints_visible, keypoints,
+                     symmetries: torch.Tensor | None = None, position_mask=None, flag_mask=None,
+                     coordinate_mean: bool = False) -> PairMetrics:
+    """Returns L_key,p (mm) and L_key,f (%) per sample, at the best symmetry re-indexing by L_key,p.
+
+    Labelled real images give 3D positions only of the keypoints seen (NaN rows or `position_mask`
+    False elsewhere) but a flag for each: L_key,p averages over the positioned keypoints, L_key,f
+    over the flagged ones (`flag_mask`, default all).
+
+    Shapes: pred_m `[B, V, 3]` metres, pred_visible `[B, V]` bool, gt_keypoints_m `[B, 9, 3]`,
+    gt_keypoints_visible `[B, 9]` bool, keypoints `[9]` vertex indices, symmetries `[S, V]`,
+    position_mask / flag_mask `[B, 9]` bool -> PairMetrics of `[B]`.
+    """
+    kp = torch.as_tensor(np.asarray(keypoints), dtype=torch.int64)
+    p, vis = _t(pred_m), _b(pred_visible)
+    if symmetries is None:
+        k = torch.zeros(p.shape[0], dtype=torch.int64)
+        pos = position_error_mm(p[:, kp], gt_keypoints_m, position_mask, coordinate_mean)
+    else:
+        k, pos = best_reindexing(p, gt_keypoints_m, symmetries, kp, position_mask, coordinate_mean)
+    flags = flag_error(_reindex(vis, symmetries, k)[:, kp], gt_keypoints_visible, flag_mask)
+    return PairMetrics(pos, flags, k)
+
+
+def silhouette_error(pred_silhouette, gt_silhouette) -> torch.Tensor:
+    """Returns Eq. 11 per sample, %: sum over pixels of (S~ - S^)^2 over ||S^||^2.
+
+    Silhouettes may be soft (values in [0, 1]); an empty observed silhouette gives NaN.
+
+    Shapes: pred_silhouette, gt_silhouette `[B, H, W]` -> `[B]`.
+    """
+    p, g = _t(pred_silhouette), _t(gt_silhouette)
+    if p.shape != g.shape:
+        raise ValueError(f"silhouette shapes differ: prediction {tuple(p.shape)}, observation {tuple(g.shape)}")
+    num = ((p - g) ** 2).flatten(1).sum(-1)
+    den = (g ** 2).flatten(1).sum(-1)
+    out = 100.0 * num / den.clamp_min(1e-12)
+    return torch.where(den > 0, out, torch.full_like(out, float("nan")))
+
+
+def chamfer_mm(points_m, pred_m, mask=None, chunk: int = 16384) -> torch.Tensor:
+    """Returns the root of Eq. 12 per sample, mm: sqrt(mean over observed points of the squared
+    distance to the nearest predicted vertex). A sample without points gives NaN.
+
+    Shapes: points_m `[B, N, 3]` metres (padded clouds marked by `mask` `[B, N]` bool),
+    pred_m `[B, V, 3]` metres -> `[B]`.
+    """
+    pts, p = _t(points_m), _t(pred_m)
+    # chunked over points: a 720 px image has up to ~2e5 cloth pixels
+    d2 = torch.cat([torch.cdist(pts[:, i:i + chunk], p).pow(2).amin(dim=-1)
+                    for i in range(0, max(pts.shape[1], 1), chunk)], dim=1)  # [B, N]
+    m = torch.ones_like(d2, dtype=torch.bool) if mask is None else _b(mask)
+    return 1000.0 * _masked_mean(d2, m).sqrt()
+
+
+def t_loss(l_key_p, l_sil, l_cham) -> torch.Tensor:
+    """Returns T_loss per sample: L_key,p (mm) + 0.5 L_sil (%) + 0.5 L_cham (mm) (Eq. 8 without
+    L_vtx,p and L_regu, as Sec. V-A defines it); NaN where a term is NaN.
+
+    Shapes: `[B]` each -> `[B]`.
+    """
+    w = T_LOSS_WEIGHTS
+    return w["L_key_p"] * _t(l_key_p) + w["L_sil"] * _t(l_sil) + w["L_cham"] * _t(l_cham)
+
+
+def coverage(silhouette, pixel_m: float, flat_area_m2: float) -> torch.Tensor:
+    """Returns the top-view coverage per sample: the cloth's footprint over its flattened area
+    (FlingBot's measure, the paper's flat-target score), a fraction (1 = flat).
+
+    Shapes: silhouette `[B, H, W]` (binary or soft) with pixels `pixel_m` wide on the table -> `[B]`.
+    """
+    if not (pixel_m > 0 and flat_area_m2 > 0):
+        raise ValueError(f"pixel_m and flat_area_m2 must be > 0, got {pixel_m}, {flat_area_m2}")
+    return _t(silhouette).flatten(1).sum(-1) * pixel_m * pixel_m / flat_area_m2
+
+
+def silhouette_similarity(silhouette, target_silhouette) -> torch.Tensor:
+    """Returns 1 - L_sil(S, S_target) per sample as a fraction (the paper's triangle / rectangle
+    target score, Sec. V-B); not clipped, so a silhouette far off its target can score below 0.
+
+    Shapes: `[B, H, W]` each -> `[B]`.
+    """
+    return 1.0 - silhouette_error(silhouette, target_silhouette) / 100.0
