@@ -1,0 +1,218 @@
+"""`trtm-bench trial ...`: querying lists, baseline training, dual-arm and single-arm trials, Fig. 5."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+DEFAULT_QUERYING = "data/manip/querying.json"
+DEFAULT_VALUE_NET = "data/manip/baselines/value_net.pt"
+DEFAULT_VCD = "data/manip/baselines/vcd.pt"
+
+
+def _words(text: str) -> tuple[str, ...]:
+    return tuple(v for v in text.split(",") if v)
+
+
+def _groups(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated group indices, got {text!r}") from None
+
+
+def _need(path: str, what: str, how: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise SystemExit(f"{p}: no {what} (make it with `{how}`)")
+    return p
+
+
+def _threads() -> None:
+    import torch
+
+    # the simulator and renderer run their own threads; a second pool per torch op only contends
+    torch.set_num_threads(1)
+
+
+def cmd_querying(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.templates import get_template
+    from trtm_bench.manip.querying import build_querying, fling_ranges, save_querying
+
+    lists = build_querying(get_template(args.template), ranges=fling_ranges(json.loads(args.fling) if args.fling else None),
+                           group_subset=args.groups, tolerance=args.tolerance)
+    save_querying(args.out, lists)
+    for target, entry in lists["targets"].items():
+        print(f"{target}: level 0 {entry['levels'][0] if entry['levels'] else []}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.templates import get_template
+
+    _threads()
+    template = get_template(args.template)
+    if args.baseline == "value-net":
+        from trtm_bench.manip import value_net as mod
+    else:
+        from trtm_bench.manip import vcd as mod
+    data = mod.collect(template, args.samples, seed=args.seed)
+    model, history = mod.fit(data, epochs=args.epochs, seed=args.seed)
+    mod.save(args.out, model, history)
+    print(f"{args.out}: {args.baseline} on {int(history['samples'])} samples, " +
+          ", ".join(f"{k} {v:.5f}" for k, v in history.items() if k != "samples"))
+    return 0
+
+
+def make_source(mesh: str, template, checkpoint: str | None, noise: str | None, test_rotations: int):
+    """The mesh source of a trial: "gt", or "re" from a checkpoint."""
+    from trtm_bench.manip.observe import GroundTruthSource, ReconstructionSource
+
+    if mesh == "gt":
+        return GroundTruthSource(template, noise=noise)
+    if not checkpoint:
+        raise SystemExit("--mesh re needs --checkpoint (a reconstruction GNN from `trtm-bench train`)")
+    return ReconstructionSource.from_checkpoint(str(_need(checkpoint, "checkpoint", "trtm-bench train")), template,
+                                                test_rotations=test_rotations, noise=noise)
+
+
+def _spec(args: argparse.Namespace, kind: str, target: str):
+    from trtm_bench.manip.trials import TrialSpec
+
+    return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
+                     seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
+                     extra={"checkpoint": args.checkpoint, "noise": args.noise})
+
+
+def _report(out: str, summary: dict) -> None:
+    final = summary["final"]
+    for tier, entry in summary["tiers"].items():
+        m = entry[final]
+        print(f"{tier:>5}: {final} {m['mean']:.4f} [{m['ci_low']:.4f}, {m['ci_high']:.4f}]  n={entry['n']} "
+              f"broken={entry['n_broken']}")
+    print(f"{out}: trials.csv, summary.json, episodes/")
+
+
+def cmd_dual_arm(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.templates import get_template
+    from trtm_bench.manip.policies import QueryingPolicy, RandomPairPolicy
+    from trtm_bench.manip.querying import load_querying
+    from trtm_bench.manip.trials import run_trials
+
+    _threads()
+    template = get_template(args.template)
+    source = make_source(args.mesh, template, args.checkpoint, args.noise, args.test_rotations)
+    if args.policy == "ours":
+        lists = load_querying(_need(args.querying, "querying list", "trtm-bench trial querying"), template)
+        policy = QueryingPolicy(lists, args.target, template)
+    elif args.policy == "random":
+        policy = RandomPairPolicy(template)
+    else:
+        from trtm_bench.manip.value_net import ValueNetPolicy, load
+
+        policy = ValueNetPolicy(load(_need(args.value_net, "value network", "trtm-bench trial train --baseline value-net")))
+    _report(args.out, run_trials(_spec(args, "dual-arm", args.target), args.out, source, policy))
+    return 0
+
+
+def cmd_single_arm(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.templates import get_template
+    from trtm_bench.manip.policies import DragPolicy
+    from trtm_bench.manip.trials import run_trials
+
+    _threads()
+    template = get_template(args.template)
+    source = make_source(args.mesh, template, args.checkpoint, args.noise, args.test_rotations)
+    if args.policy == "ours":
+        policy = DragPolicy(template)
+    else:
+        from trtm_bench.manip.vcd import VCDPlanner, load
+
+        policy = VCDPlanner(load(_need(args.vcd, "dynamics model", "trtm-bench trial train --baseline vcd")),
+                            n_samples=args.shots)
+    _report(args.out, run_trials(_spec(args, "single-arm", "flat"), args.out, source, policy))
+    return 0
+
+
+def cmd_fig5(args: argparse.Namespace) -> int:
+    from trtm_bench.manip.fig5 import make_fig5
+
+    table = make_fig5(args.trials, args.out, args.csv)
+    print(table.to_string(index=False))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    from trtm_bench.cloth.tiers import TIERS
+
+    p.add_argument("--mesh", choices=("gt", "re"), default="gt", help="Simu-GT or Simu-RE (needs --checkpoint)")
+    p.add_argument("--count", type=int, required=True, help="trials per tier")
+    p.add_argument("--tiers", type=_words, default=TIERS, help="comma-separated (default drag,fold,drop)")
+    p.add_argument("--checkpoint", help="reconstruction GNN checkpoint for --mesh re")
+    p.add_argument("--noise", default="two_scale", help="sensor noise on the observation (render.sensor name)")
+    p.add_argument("--test-rotations", type=int, default=8, help="8: the authors' test-time selection; 1: plain")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=16, help="cloths simulated together")
+    p.add_argument("--template", default="template_square")
+    p.add_argument("--writers", type=_words, default=("mcap", "rerun"), help="episode writers (trtm_bench.log)")
+    p.add_argument("--out", required=True)
+
+
+def register(sub) -> None:
+    """Add `trial` and its subcommands to the `trtm-bench` subparsers."""
+    trial = sub.add_parser("trial", help="manipulation trials in the simulator (Fig. 5)")
+    tsub = trial.add_subparsers(dest="trial_command", required=True)
+
+    q = tsub.add_parser("querying", help="querying lists from flips of the canonical cloth through every group pair")
+    q.add_argument("--out", default=DEFAULT_QUERYING)
+    q.add_argument("--template", default="template_square")
+    q.add_argument("--groups", type=_groups, default=None, help="only pairs among these groups (default: all 25)")
+    q.add_argument("--tolerance", type=float, default=0.03, help="similarity band of one level")
+    q.add_argument("--fling", help='JSON overrides of the fling, e.g. {"swing_speed": 0.6}')
+    q.set_defaults(func=cmd_querying)
+
+    tr = tsub.add_parser("train", help="train a baseline in the simulator (value-net or vcd)")
+    tr.add_argument("--baseline", choices=("value-net", "vcd"), required=True)
+    tr.add_argument("--samples", type=int, default=256, help="simulated actions to learn from")
+    tr.add_argument("--epochs", type=int, default=40)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--template", default="template_square")
+    tr.add_argument("--out", required=True)
+    tr.set_defaults(func=cmd_train)
+
+    da = tsub.add_parser("dual-arm", help="grasp-hang-and-flip trials towards a target")
+    da.add_argument("--target", choices=("flat", "triangle", "rectangle"), required=True)
+    da.add_argument("--policy", choices=("ours", "random", "value-net"), default="ours")
+    da.add_argument("--querying", default=DEFAULT_QUERYING)
+    da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
+    _common(da)
+    da.set_defaults(func=cmd_dual_arm)
+
+    sa = tsub.add_parser("single-arm", help="single-arm flattening trials (4 drags)")
+    sa.add_argument("--policy", choices=("ours", "vcd"), default="ours")
+    sa.add_argument("--vcd", default=DEFAULT_VCD)
+    sa.add_argument("--shots", type=int, default=100, help="random-shooting samples per drag (vcd)")
+    _common(sa)
+    sa.set_defaults(func=cmd_single_arm)
+
+    f5 = tsub.add_parser("fig5", help="Fig. 5 from the trials' summaries")
+    f5.add_argument("--trials", default="data/trials")
+    f5.add_argument("--out", default="reports/fig5.png")
+    f5.add_argument("--csv", default="reports/fig5.csv")
+    f5.set_defaults(func=cmd_fig5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m trtm_bench.manip.cli trial ...`: the same commands outside the `trtm-bench` console script."""
+    import logging
+
+    parser = argparse.ArgumentParser(prog="trtm-bench")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
