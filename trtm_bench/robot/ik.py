@@ -47,7 +47,7 @@ class IKOptions:
     tol_axis: float = 1e-3
     tol_soft_axis: float = 1e-2
     max_iter: int = 100
-    restarts: int = 8
+    restarts: int = 24
     damping: float = 1e-3
     max_step: float = 0.4
     axis_weight: float = 0.1

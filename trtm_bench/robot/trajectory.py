@@ -31,6 +31,7 @@ class TrajectoryOptions:
 
     ik: solver settings (no posture pull and a slow wrist correction: both would move the joints
     faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept;
+    repairs: backward passes that try to remove an IK branch switch (see `_repair_jumps`);
     grasp_restarts: starts tried at the first frame and where a warm start fails;
     stretch_restarts: restarts per frame inside a stretch of unreached frames (they rarely help);
     velocity_scale: fraction of the joint velocity limits to plan for; jump_ratio: a step needing more
@@ -38,8 +39,9 @@ class TrajectoryOptions:
     than this from straight down is reported; tol_report: a frame counts as reached within this, m.
     """
 
-    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.002)
+    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.02)
     attempts: int = 3
+    repairs: int = 3
     grasp_restarts: int = 16
     stretch_restarts: int = 1
     velocity_scale: float = 1.0
@@ -173,6 +175,34 @@ def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first:
     return q, ok, err, tilt, reasons
 
 
+def _arm_rank(sol: tuple, vmax: np.ndarray, frame_dt: float, opts: TrajectoryOptions) -> tuple[int, int, int, float]:
+    """Order of one arm's solutions: unreached frames, jumps, a tilted grasp, then total slow-down."""
+    ratio = _step_ratio(sol[0], vmax, frame_dt)
+    tilted = int(np.degrees(sol[3][0]) > opts.max_grasp_tilt_deg)
+    return (int((~sol[1]).sum()), int((ratio > opts.jump_ratio).sum()), tilted, float(np.maximum(ratio, 1).sum()))
+
+
+def _repair_jumps(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, sol: tuple, vmax: np.ndarray,
+                  frame_dt: float) -> tuple:
+    """Remove IK branch switches by solving backwards: the branch the arm jumped to at frame k + 1 is
+    followed from k back to the first frame, where the workspace is easy (over the cloth), and kept if
+    the whole is better. A jump usually marks a stretch where the first branch runs into a joint stop."""
+    for _ in range(opts.repairs):
+        ratio = _step_ratio(sol[0], vmax, frame_dt)
+        jumps = np.flatnonzero(ratio > opts.jump_ratio)
+        if not jumps.size:
+            break
+        k = int(jumps[-1])
+        back = _solve_arm(ik, targets[k::-1], opts, sol[0][k + 1], frame_dt)
+        merged = tuple(np.concatenate([np.asarray(b)[::-1], np.asarray(f)[k + 1:]]) for b, f in zip(back[:4], sol[:4]))
+        merged = (*merged, list(back[4][::-1]) + list(sol[4][k + 1:]))
+        if _arm_rank(merged, vmax, frame_dt, opts) < _arm_rank(sol, vmax, frame_dt, opts):
+            sol = merged
+        else:
+            break
+    return sol
+
+
 def _first_frames(ik: ArmIK, target: np.ndarray, q_rest: np.ndarray, opts: TrajectoryOptions) -> list[np.ndarray]:
     """Candidate solutions for the first frame, best first: pointing straight down where possible
     (a grasp from above), then with the elbow furthest out; distinct from each other."""
@@ -259,14 +289,15 @@ def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[s
     for gi, arm in enumerate(arms):
         ik = ArmIK(robot, arm, opts.ik, seed=seed + gi)
         a = robot.arms[arm]
+        vmax = a.velocity * opts.velocity_scale
         best = None
         for q_first in _first_frames(ik, pos[0, gi], robot.home[a.idx_q], opts):
-            cand = _solve_arm(ik, pos[:, gi], opts, q_first, frame_dt)
-            ratio = _step_ratio(cand[0], a.velocity * opts.velocity_scale, frame_dt)
-            rank = (int((~cand[1]).sum()), int((ratio > opts.jump_ratio).sum()), float(np.maximum(ratio, 1).sum()))
+            cand = _repair_jumps(ik, pos[:, gi], opts, _solve_arm(ik, pos[:, gi], opts, q_first, frame_dt),
+                                 vmax, frame_dt)
+            rank = _arm_rank(cand, vmax, frame_dt, opts)
             if best is None or rank < best[0]:
                 best = (rank, cand)
-            if rank[:2] == (0, 0):
+            if rank[:3] == (0, 0, 0):
                 break
         qa, ok[:, gi], err[:, gi], tilt[:, gi], rs = best[1]
         q[:, a.idx_q] = qa
