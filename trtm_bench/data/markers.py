@@ -49,6 +49,10 @@ class MarkerScheme:
     Args:
         colours: band name -> keypoint names of that colour.
         saturation_margin: a marker pixel's saturation exceeds the cloth's median by this much.
+        blob_saturation_margin: a blob's mean saturation exceeds the cloth's median by this much
+            (hysteresis: faint rims join a patch, faint patches alone do not count).
+        min_width_px: least width of a blob across its minor axis (sqrt(12 x its smaller second
+            moment), px at 720): fragments of printed stripes are thinner.
         min_chroma: least max - min channel (0-1) of a marker pixel.
         min_area_px: least blob area at a 720 px image (scaled by (side / 720)^2).
         max_elongation: largest ratio of a blob's principal axes (its second moments).
@@ -56,9 +60,11 @@ class MarkerScheme:
     """
 
     colours: dict[str, tuple[str, ...]]
-    saturation_margin: float = 0.18
-    min_chroma: float = 0.16
-    min_area_px: float = 50.0
+    saturation_margin: float = 0.12
+    blob_saturation_margin: float = 0.1
+    min_width_px: float = 4.0
+    min_chroma: float = 0.12
+    min_area_px: float = 40.0
     max_elongation: float = 6.0
     merge_px: float = 36.0
 
@@ -67,12 +73,16 @@ _CORNERS = ("corner_bl", "corner_br", "corner_tl", "corner_tr")
 _VERTICAL = ("mid_bottom", "mid_top")   # midpoints of the bottom and top edges
 _HORIZONTAL = ("mid_left", "mid_right")
 
-# Read off the flat configuration (image 000000) of each cloth in the release.
+# Read off the flat configuration (image 000000) of each cloth in the release. The smaller square
+# has none: its pale markers on a pink cloth wash out under the exposure of most of its photos
+# (hue and saturation of its markers overlap its shading), so a person labels it.
 SCHEMES: dict[str, MarkerScheme] = {
     "template_square": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "orange": _VERTICAL,
                                      "pink": _HORIZONTAL}),
+    # its printed stripes (dark red-brown on white) break into short reddish fragments: the
+    # markers are vivid and large, so ask more of a blob
     "larger_square": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "orange": _VERTICAL,
-                                   "pink": _HORIZONTAL}),
+                                   "pink": _HORIZONTAL}, blob_saturation_margin=0.18, min_width_px=7.0),
     "rectangle": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
                                "orange": _HORIZONTAL}),
     "shirt": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
@@ -147,8 +157,10 @@ def detect_markers(color: np.ndarray, cloth_mask: np.ndarray, scheme: MarkerSche
             continue
         rr, cc = np.nonzero(labelled)
         ids = labelled[rr, cc]
+        blob_sat = np.bincount(ids, sat[rr, cc], n + 1)[1:]
         rr, cc = rr.astype(np.float64), cc.astype(np.float64)
         area = np.bincount(ids, minlength=n + 1)[1:].astype(np.float64)
+        blob_sat = blob_sat / np.maximum(area, 1)
         mr = np.bincount(ids, rr, n + 1)[1:] / np.maximum(area, 1)
         mc = np.bincount(ids, cc, n + 1)[1:] / np.maximum(area, 1)
         # second moments: a marker patch is compact, a printed stripe or a fold's rim is long and thin
@@ -157,9 +169,12 @@ def detect_markers(color: np.ndarray, cloth_mask: np.ndarray, scheme: MarkerSche
         vrc = np.bincount(ids, rr * cc, n + 1)[1:] / np.maximum(area, 1) - mr * mc
         half_trace, det = (vrr + vcc) / 2.0, vrr * vcc - vrc ** 2
         root = np.sqrt(np.maximum(half_trace ** 2 - det, 0.0))
-        elongation = np.sqrt((half_trace + root + 1.0 / 12.0) / (half_trace - root + 1.0 / 12.0))
+        minor, major = half_trace - root + 1.0 / 12.0, half_trace + root + 1.0 / 12.0
+        elongation, width = np.sqrt(major / minor), np.sqrt(12.0 * minor)
         for i in range(n):
-            if area[i] >= min_area and elongation[i] <= scheme.max_elongation:
+            if (area[i] >= min_area and elongation[i] <= scheme.max_elongation
+                    and width[i] >= scheme.min_width_px * side
+                    and blob_sat[i] >= base_sat + scheme.blob_saturation_margin):
                 # pixel (r, c) spans [r, r + 1): its centre is r + 0.5
                 blobs.append(Marker(colour, float(mc[i]) + c0 + 0.5, float(mr[i]) + r0 + 0.5, int(area[i])))
     # one marker per place: a smaller blob near a larger one (a patch split by a crease, or its
