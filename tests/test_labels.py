@@ -171,35 +171,43 @@ def test_coco_errors_name_file_image_field(tmp_path, cloth_dir):
     path, doc = _coco_doc(tmp_path)
     out = tmp_path / "out"
     # coordinate outside the image
-    bad = json.loads(json.dumps(doc)); bad["annotations"][1]["keypoints"][0] = SIZE + 3.0
+    bad = json.loads(json.dumps(doc))
+    bad["annotations"][1]["keypoints"][0] = SIZE + 3.0
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, str(path), "000001.real_color.png", "corner_bl", "outside")
     # image-size mismatch
-    bad = json.loads(json.dumps(doc)); bad["images"][0]["width"] = 720
+    bad = json.loads(json.dumps(doc))
+    bad["images"][0]["width"] = 720
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "000000.real_color.png", "width/height", "720x96")
     # duplicate image id
-    bad = json.loads(json.dumps(doc)); bad["images"][2]["id"] = bad["images"][1]["id"]
+    bad = json.loads(json.dumps(doc))
+    bad["images"][2]["id"] = bad["images"][1]["id"]
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "000002.real_color.png", "images[2].id", "duplicate image id")
     # unknown image id
-    bad = json.loads(json.dumps(doc)); bad["annotations"][0]["image_id"] = 99
+    bad = json.loads(json.dumps(doc))
+    bad["annotations"][0]["image_id"] = 99
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "id 99", "annotations[0].image_id", "unknown image id")
     # an image that is not in the folder
-    bad = json.loads(json.dumps(doc)); bad["images"][0]["file_name"] = "000007.real_color.png"
+    bad = json.loads(json.dumps(doc))
+    bad["images"][0]["file_name"] = "000007.real_color.png"
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "000007.real_color.png", "unknown image")
     # wrong keypoint count
-    bad = json.loads(json.dumps(doc)); bad["annotations"][2]["keypoints"] = bad["annotations"][2]["keypoints"][:24]
+    bad = json.loads(json.dumps(doc))
+    bad["annotations"][2]["keypoints"] = bad["annotations"][2]["keypoints"][:24]
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "000002.real_color.png", "annotations[2].keypoints", "24 values, expected 27")
     # missing keypoint: a visible keypoint with no number
-    bad = json.loads(json.dumps(doc)); bad["annotations"][0]["keypoints"][3] = None
+    bad = json.loads(json.dumps(doc))
+    bad["annotations"][0]["keypoints"][3] = None
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "annotations[0].keypoints[3]", "expected a number")
     # unknown keypoint name
-    bad = json.loads(json.dumps(doc)); bad["categories"][0]["keypoints"][8] = "sleeve"
+    bad = json.loads(json.dumps(doc))
+    bad["categories"][0]["keypoints"][8] = "sleeve"
     path.write_text(json.dumps(bad))
     _fails(path, "coco", cloth_dir, out, "categories[0].keypoints[8]", "unknown keypoint name 'sleeve'")
 
@@ -496,3 +504,18 @@ def test_markers_on_the_other_release_cloths(cloth):
             assert depth[int(y), int(x)] != 255
     print(cloth, "markers in images 0 and 4:", counts)
     assert counts[0] == 9 and counts[1] >= 4
+
+
+def test_cli_propose(tmp_path, capsys):
+    # a plain cloth: no markers found, every keypoint proposed as not labelled, and the file imports
+    images = _images(tmp_path / "template_square" / "real" / "test", n=2)
+    out = tmp_path / "p.json"
+    assert _cli(["propose-labels", "--images", str(images), "--out", str(out)]) == 0
+    assert "2 images, 0 markers found" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert [a["num_keypoints"] for a in doc["annotations"]] == [0, 0]
+    got = load_labels(import_labels(out, "coco", images, tmp_path / "real", progress=False).out)
+    assert len(got) == 2 and not got.visible.any()
+    other = _images(tmp_path / "smaller_square" / "real" / "test", n=1)
+    assert _cli(["propose-labels", "--images", str(other), "--out", str(tmp_path / "q.json")]) == 1
+    assert "no marker scheme" in capsys.readouterr().err and not (tmp_path / "q.json").exists()

@@ -354,7 +354,8 @@ def _labelme_file(path: Path, by_order: bool) -> RawLabel:
     xy, visible = _empty()
     if by_order:
         if len(points) != N_KEYPOINTS:
-            raise LabelError(file, name, "shapes", f"{len(points)} point shapes, expected {N_KEYPOINTS} in keypoint order")
+            raise LabelError(file, name, "shapes",
+                             f"{len(points)} point shapes, expected {N_KEYPOINTS} in keypoint order")
         targets = list(range(N_KEYPOINTS))
     else:
         targets = _name_index([p[1] for p in points], file, name, "shapes[].label")
@@ -566,7 +567,7 @@ def _trtm_file(path: Path) -> RawLabel:
     return RawLabel(name, xy, visible, None, file)
 
 
-def read_trtm(path: str | Path, by_order: bool = True) -> tuple[list[RawLabel], list[LabelError]]:
+def read_trtm(path: str | Path) -> tuple[list[RawLabel], list[LabelError]]:
     """Return the labels of one `{:06d}.real_keypoint.txt` or of every such file in a folder (rows in order)."""
     path = Path(path)
     files = sorted(p for p in path.iterdir() if p.name.endswith(".real_keypoint.txt")) if path.is_dir() else [path]
@@ -665,7 +666,8 @@ def lift_keypoints(xy: np.ndarray, visible: np.ndarray, depth_u8: np.ndarray, re
         col, row = int(math.floor(xy[k, 0])), int(math.floor(xy[k, 1]))
         z = None
         for radius in range(window_px, max_search_px + 1):
-            r0, r1, c0, c1 = max(row - radius, 0), min(row + radius + 1, h), max(col - radius, 0), min(col + radius + 1, w)
+            r0, r1 = max(row - radius, 0), min(row + radius + 1, h)
+            c0, c1 = max(col - radius, 0), min(col + radius + 1, w)
             mask = cloth[r0:r1, c0:c1]
             if mask.any():
                 z = float(np.median(heights[r0:r1, c0:c1][mask]))
@@ -685,6 +687,7 @@ class _Checked:
     xy: np.ndarray
     visible: np.ndarray
     xyz: np.ndarray
+    size: int
 
 
 def _index_images(images_dir: Path) -> dict[int, dict[str, Path]]:
@@ -771,7 +774,7 @@ def check_labels(raw: Sequence[RawLabel], images_dir: str | Path, template: Clot
                 raise LabelError(label.file, label.image, f"keypoint {names[0]}",
                                  f"visible keypoint(s) {names} have no cloth pixel within {max_search_px} px "
                                  f"in {files['depth'].name}")
-            good.append(_Checked(index, files["color"], files["depth"], label.xy.copy(), label.visible.copy(), xyz))
+            good.append(_Checked(index, files["color"], files["depth"], label.xy.copy(), label.visible.copy(), xyz, w))
         except LabelError as exc:
             failures.append(exc)
     good.sort(key=lambda c: c.index)
@@ -833,11 +836,13 @@ def import_labels(label_path: str | Path, fmt: str, images_dir: str | Path, out_
     if failures and not skip_bad:
         raise LabelImportError(label_path, failures, n_total)
     if not good:
-        raise LabelImportError(label_path, failures or [LabelError(label_path, None, None, "no labelled images")],
-                               n_total)
-    size = read_depth(good[0].depth).shape[0]
-    if any(read_depth(c.depth).shape[0] != size for c in good[1:]):
-        raise LabelError(label_path, None, "image size", "the labelled images differ in size")
+        if failures:
+            raise LabelImportError(label_path, failures, n_total)
+        raise LabelError(label_path, None, None, "no labelled images in this file")
+    size = good[0].size
+    if any(c.size != size for c in good[1:]):
+        raise LabelError(label_path, None, "image size",
+                         f"the labelled images differ in size ({sorted({c.size for c in good})} px)")
     reg = real_registration(template, size, camera_height_edges)
 
     def _rows(a: np.ndarray) -> list[list[float] | None]:
@@ -968,7 +973,9 @@ def load_labels(folder: str | Path) -> RealLabels:
                 raise LabelError(file, image, f"{where}.{key}", f"{fname!r} is not a file of {folder}")
             store.append(folder / fname)
         indices.append(index)
-        uvs.append(uv); xyzs.append(xyz); visibles.append(visible)
+        uvs.append(uv)
+        xyzs.append(xyz)
+        visibles.append(visible)
     skipped = doc.get("skipped", [])
     if not isinstance(skipped, list):
         raise LabelError(file, None, "skipped", "expected a list")

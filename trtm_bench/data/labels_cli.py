@@ -46,7 +46,8 @@ def cmd_propose_labels(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `import-labels` and `propose-labels` to the `trtm-bench` subcommands."""
-    imp = sub.add_parser("import-labels", help="import keypoint labels of real images (lifted to 3D) into a dataset folder")
+    imp = sub.add_parser("import-labels",
+                         help="import keypoint labels of real images (lifted to 3D) into a dataset folder")
     imp.add_argument("--format", required=True, choices=FORMATS,
                      help="coco: keypoints JSON | labelme: JSON (file or folder) | cvat: images XML | "
                           "trtm: {:06d}.real_keypoint.txt (file or folder)")
@@ -60,7 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="import the good images and list the bad ones (default: any bad image -> nothing written)")
     imp.set_defaults(func=cmd_import_labels)
 
-    prop = sub.add_parser("propose-labels", help="propose keypoint labels from the cloth's coloured markers (COCO JSON)")
+    prop = sub.add_parser("propose-labels",
+                          help="propose keypoint labels from the cloth's coloured markers (COCO JSON)")
     prop.add_argument("--images", required=True, help="folder of {:06d}.real_color.png + real_depth.png")
     prop.add_argument("--out", required=True, help="COCO keypoints JSON to write")
     prop.add_argument("--cloth", choices=sorted(TEMPLATES), default=None,
