@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 
@@ -102,6 +103,15 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+# Packages that add their own verbs (each module has `register(subparsers)`).
+_COMMANDS = (
+    "trtm_bench.data.labels_cli",     # import-labels, propose-labels
+    "trtm_bench.manip.cli",           # trial dual-arm | single-arm
+    "trtm_bench.robot.cli",           # robot urdf | check
+    "trtm_bench.log.cli",             # view, episodes
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -154,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--out", required=True)
     rec.add_argument("--no-test-aug", action="store_true", help="no 8-rotation test-time selection")
     rec.set_defaults(func=cmd_reconstruct)
+
+    for module in _COMMANDS:
+        importlib.import_module(module).register(sub)
 
     bench = sub.add_parser("bench", help="benchmarks, side by side with peers")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
