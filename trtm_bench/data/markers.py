@@ -85,8 +85,10 @@ SCHEMES: dict[str, MarkerScheme] = {
                                    "pink": _HORIZONTAL}, blob_saturation_margin=0.18, min_width_px=7.0),
     "rectangle": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
                                "orange": _HORIZONTAL}),
-    "shirt": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "pink": _VERTICAL,
-                           "orange": _HORIZONTAL}),
+    # the shirt's template runs hem (y = -1) to neck (y = +1): its orange patches sit mid-hem and
+    # mid-neckline (the photos show the neck to the right), the pink ones mid-side
+    "shirt": MarkerScheme({"green": _CORNERS, "yellow": ("centre",), "orange": _VERTICAL,
+                           "pink": _HORIZONTAL}),
 }
 
 
