@@ -153,7 +153,7 @@ def test_fling_becomes_joint_trajectories_within_limits(robot, cloth):
 def test_out_of_reach_programme_is_reported_not_clipped(robot, cloth):
     traj = _fling(robot, cloth, (0, 10), (20, 10))
     n = int(traj.lengths[0])
-    pos = np.transpose(traj.positions[0, :, :n], (1, 0, 2)) + np.array([0.45, 0.0, 0.0])
+    pos = np.transpose(traj.positions[0, :, :n], (1, 0, 2)) + np.array([0.30, 0.0, 0.0])
     jt = solve_trajectory(robot, pos, traj.frame_dt)
     assert not jt.report.ok
     assert sum(jt.report.unreached) > 0 and jt.report.reasons.get("beyond_reach", 0) > 0

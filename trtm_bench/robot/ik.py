@@ -17,6 +17,7 @@ limits, `joint_limits` when it would reach it only outside them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,20 +137,28 @@ class ArmIK:
 
         Rotating the tool by w turns z by w x z; the rotation that aligns z with the axis is z x a
         (sine of the angle times the unit normal). Two rows: the plane normal to z (spin is free)."""
-        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        b1 = _cross(z, helper)
-        b1 /= np.sqrt(b1 @ b1)
-        basis = np.stack([b1, _cross(z, b1)])
-        c = _cross(z, axis)
-        sin = float(np.sqrt(c @ c))
-        angle = float(np.arctan2(sin, float(z @ axis)))
-        if z @ axis < 0:  # past 90 degrees sin shrinks again: push along the full angle instead
+        zx, zy, zz = float(z[0]), float(z[1]), float(z[2])
+        # b1 = z x helper with helper = x (or y when z is near x), normalised; b2 = z x b1.
+        if abs(zx) < 0.9:
+            b1x, b1y, b1z = 0.0, zz, -zy
+        else:
+            b1x, b1y, b1z = -zz, 0.0, zx
+        norm = math.sqrt(b1x * b1x + b1y * b1y + b1z * b1z)
+        b1x, b1y, b1z = b1x / norm, b1y / norm, b1z / norm
+        basis = np.array([[b1x, b1y, b1z],
+                          [zy * b1z - zz * b1y, zz * b1x - zx * b1z, zx * b1y - zy * b1x]])
+        ax, ay, az = float(axis[0]), float(axis[1]), float(axis[2])
+        c = np.array([zy * az - zz * ay, zz * ax - zx * az, zx * ay - zy * ax])
+        sin = math.sqrt(float(c @ c))
+        cos = zx * ax + zy * ay + zz * az
+        angle = math.atan2(sin, cos)
+        if cos < 0:  # past 90 degrees sin shrinks again: push along the full angle instead
             c = c / sin * angle if sin > 1e-12 else basis[0] * angle
         return basis @ c, basis @ jac_w, angle
 
     def _descend(self, q: np.ndarray, target: np.ndarray, axis: np.ndarray | None,
-                 lower: np.ndarray, upper: np.ndarray,
-                 soft_axis: np.ndarray | None = None) -> tuple[np.ndarray, float, float, int]:
+                 lower: np.ndarray, upper: np.ndarray, soft_axis: np.ndarray | None = None,
+                 max_iter: int | None = None) -> tuple[np.ndarray, float, float, int]:
         """Newton steps from `q` until converged or `max_iter`: (q, pos error, axis error, steps).
 
         `axis` is a hard task (part of convergence); `soft_axis` a secondary one, followed in the null
@@ -161,7 +170,7 @@ class ArmIK:
         n = len(q)
         it = 0
         history: list[float] = []
-        for it in range(1, o.max_iter + 1):
+        for it in range(1, (o.max_iter if max_iter is None else max_iter) + 1):
             p, z, jac = self._kinematics(q)
             e_pos = target - p
             pe = float(np.linalg.norm(e_pos))
@@ -182,7 +191,7 @@ class ArmIK:
             prev_ae = ae
             # Give up on a start that has stalled far from the target (a restart does better).
             history.append(pe)
-            if it > 20 and pe > 10 * o.tol_pos and history[-11] - pe < 0.01 * history[-11]:
+            if it > 10 and pe > 10 * o.tol_pos and history[-6] - pe < 0.01 * history[-6]:
                 break
             free = np.ones(n, bool)
             for _ in range(3):
@@ -231,12 +240,13 @@ class ArmIK:
 
     def solve(self, target: np.ndarray, q0: np.ndarray | None = None, axis: np.ndarray | None = None,
               soft_axis: np.ndarray | None = None, restarts: int | None = None,
-              classify: bool = True) -> IKResult:
+              classify: bool = True, max_iter: int | None = None) -> IKResult:
         """Joints that put the tool point at `target [3]` (m, world) from `q0 [7]` (default: the rest
         posture), then from random in-limit starts until reached or `restarts` are spent.
 
         `axis [3]`: the tool z axis must point along it too (a hard task); `soft_axis [3]`: it should,
         as far as the position task leaves room (the reached angle is `IKResult.axis_error`).
+        `max_iter`: Newton steps from `q0` (default `IKOptions.max_iter`).
         Returns the best solution found (inside the limits) and, if unreached, why (see module doc).
         """
         o = self.options
@@ -247,7 +257,7 @@ class ArmIK:
         soft_axis = None if soft_axis is None or axis is not None else _unit(soft_axis, "soft_axis")
         lo, hi = self.arm.lower, self.arm.upper
         start = self.rest if q0 is None else np.asarray(q0, float)
-        best = self._descend(start, target, axis, lo, hi, soft_axis)
+        best = self._descend(start, target, axis, lo, hi, soft_axis, max_iter)
         steps = best[3]
         n_restarts = o.restarts if restarts is None else restarts
         for _ in range(n_restarts):

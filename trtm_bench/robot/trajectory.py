@@ -33,7 +33,8 @@ class TrajectoryOptions:
     faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept;
     repairs: backward passes that try to remove an IK branch switch (see `_repair_jumps`);
     grasp_restarts: starts tried at the first frame and where a warm start fails;
-    stretch_restarts: restarts per frame inside a stretch of unreached frames (they rarely help);
+    stretch_restarts: starts per frame inside a stretch of unreached frames (they rarely help);
+    stretch_iter: Newton steps per frame inside such a stretch;
     velocity_scale: fraction of the joint velocity limits to plan for; jump_ratio: a step needing more
     than this times the limit is a discontinuity; max_grasp_tilt_deg: a grasp whose tool axis is further
     than this from straight down is reported; tol_report: a frame counts as reached within this, m.
@@ -43,7 +44,8 @@ class TrajectoryOptions:
     attempts: int = 3
     repairs: int = 3
     grasp_restarts: int = 16
-    stretch_restarts: int = 1
+    stretch_restarts: int = 0
+    stretch_iter: int = 8
     velocity_scale: float = 1.0
     jump_ratio: float = 10.0
     max_grasp_tilt_deg: float = 30.0
@@ -158,12 +160,22 @@ def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first:
     prev = np.asarray(q_first, float)
     stretch_reason = ""
     for k in range(n):
-        res = ik.solve(targets[k], q0=prev, soft_axis=DOWN, restarts=0, classify=False)
-        if not res.ok:  # the wrist task may have steered into a corner: position alone
+        entering = k == 0 or ok[k - 1]
+        # Inside a stretch of unreached frames the previous posture is already the closest the arm
+        # gets: a few steps follow the target along.
+        res = ik.solve(targets[k], q0=prev, soft_axis=DOWN, restarts=0, classify=False,
+                       max_iter=None if entering else opts.stretch_iter)
+        if not res.ok and entering:  # the wrist task may have steered into a corner: position alone
             res = ik.solve(targets[k], q0=prev, restarts=0, classify=False)
         if not res.ok:
-            starts = opts.grasp_restarts if (k == 0 or ok[k - 1]) else opts.stretch_restarts
-            res = ik.solve_near(targets[k], prev, soft_axis=DOWN, starts=starts, near=opts.jump_ratio * frame_dt)
+            # Inside a stretch of unreached frames the arm stays as close as it gets (warm start above);
+            # a new search is made where the stretch begins, and sparsely inside it.
+            starts = opts.grasp_restarts if entering else opts.stretch_restarts
+            if starts:
+                res_near = ik.solve_near(targets[k], prev, soft_axis=DOWN, starts=starts,
+                                         near=opts.jump_ratio * frame_dt)
+                if res_near.ok or res_near.pos_error < res.pos_error - 1e-3:
+                    res = res_near
         q[k], err[k], tilt[k] = res.q, res.pos_error, res.axis_error
         ok[k] = res.pos_error <= opts.tol_report
         if not ok[k]:
@@ -176,10 +188,12 @@ def _solve_arm(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, q_first:
 
 
 def _arm_rank(sol: tuple, vmax: np.ndarray, frame_dt: float, opts: TrajectoryOptions) -> tuple[int, int, int, float]:
-    """Order of one arm's solutions: unreached frames, jumps, a tilted grasp, then total slow-down."""
+    """Order of one arm's solutions: unreached frames, jumps between reached frames, a tilted grasp,
+    then total slow-down."""
     ratio = _step_ratio(sol[0], vmax, frame_dt)
     tilted = int(np.degrees(sol[3][0]) > opts.max_grasp_tilt_deg)
-    return (int((~sol[1]).sum()), int((ratio > opts.jump_ratio).sum()), tilted, float(np.maximum(ratio, 1).sum()))
+    jumps = int(((ratio > opts.jump_ratio) & sol[1][:-1] & sol[1][1:]).sum())
+    return (int((~sol[1]).sum()), jumps, tilted, float(np.maximum(ratio, 1).sum()))
 
 
 def _repair_jumps(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, sol: tuple, vmax: np.ndarray,
@@ -189,13 +203,18 @@ def _repair_jumps(ik: ArmIK, targets: np.ndarray, opts: TrajectoryOptions, sol: 
     the whole is better. A jump usually marks a stretch where the first branch runs into a joint stop."""
     for _ in range(opts.repairs):
         ratio = _step_ratio(sol[0], vmax, frame_dt)
-        jumps = np.flatnonzero(ratio > opts.jump_ratio)
+        # Only jumps between reached frames: beside an unreached stretch the arm is lost anyway.
+        jumps = np.flatnonzero((ratio > opts.jump_ratio) & sol[1][:-1] & sol[1][1:])
         if not jumps.size:
             break
         k = int(jumps[-1])
-        back = _solve_arm(ik, targets[k::-1], opts, sol[0][k + 1], frame_dt)
-        merged = tuple(np.concatenate([np.asarray(b)[::-1], np.asarray(f)[k + 1:]]) for b, f in zip(back[:4], sol[:4]))
-        merged = (*merged, list(back[4][::-1]) + list(sol[4][k + 1:]))
+        # Back to the first frame, or to just after the last unreached frame before the jump.
+        lost = np.flatnonzero(~sol[1][: k + 1])
+        j = int(lost[-1]) + 1 if lost.size else 0
+        back = _solve_arm(ik, targets[j: k + 1][::-1], opts, sol[0][k + 1], frame_dt)
+        merged = tuple(np.concatenate([np.asarray(f)[:j], np.asarray(b)[::-1], np.asarray(f)[k + 1:]])
+                       for b, f in zip(back[:4], sol[:4]))
+        merged = (*merged, list(sol[4][:j]) + list(back[4][::-1]) + list(sol[4][k + 1:]))
         if _arm_rank(merged, vmax, frame_dt, opts) < _arm_rank(sol, vmax, frame_dt, opts):
             sol = merged
         else:
@@ -299,6 +318,8 @@ def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[s
                 best = (rank, cand)
             if rank[:3] == (0, 0, 0):
                 break
+            if rank[0] and all(r in ("", "beyond_reach") for r in cand[4]) and rank[1:3] == (0, 0):
+                break  # out of reach whatever the branch: another first frame cannot help
         qa, ok[:, gi], err[:, gi], tilt[:, gi], rs = best[1]
         q[:, a.idx_q] = qa
         q[:, a.finger_idx_q] = np.where(act[:, gi], 0.0, FINGER_TRAVEL)[:, None]
