@@ -519,3 +519,27 @@ def test_cli_propose(tmp_path, capsys):
     other = _images(tmp_path / "smaller_square" / "real" / "test", n=1)
     assert _cli(["propose-labels", "--images", str(other), "--out", str(tmp_path / "q.json")]) == 1
     assert "no marker scheme" in capsys.readouterr().err and not (tmp_path / "q.json").exists()
+
+
+@needs_release
+@pytest.mark.parametrize("cloth", ["rectangle", "shirt"])
+def test_marker_scheme_fits_the_flat_cloth(cloth):
+    """Which midpoint pair is orange and which pink: the registered scheme fits the flat photo better."""
+    import dataclasses
+
+    from trtm_bench.data.markers import _flat_layout_px, _rigid_residual
+
+    folder = RELEASE / cloth / "real" / "test"
+    color = np.array(Image.open(folder / "000000.real_color.png").convert("RGB"))
+    depth = np.array(Image.open(folder / "000000.real_depth.png"))[..., 0]
+    scheme = SCHEMES[cloth]
+    swapped = dict(scheme.colours)
+    swapped["orange"], swapped["pink"] = swapped["pink"], swapped["orange"]
+    markers = detect_markers(color, depth != 255, scheme)
+    flat = _flat_layout_px(cloth, 720)
+    rms = []
+    for s in (scheme, dataclasses.replace(scheme, colours=swapped)):
+        xy, visible = name_markers(markers, cloth, s, 720)
+        assert visible.all()
+        rms.append(np.sqrt(_rigid_residual(flat, np.stack([xy[:, 0], -xy[:, 1]], 1)) / 9))
+    assert rms[0] < 0.9 * rms[1]
