@@ -4,19 +4,28 @@ The release's real cloths carry coloured patches at their 9 keypoints (`real_col
 four corners in green, the centre in yellow (olive on the template square), and the two pairs of
 edge midpoints in orange and pink. Which pair is which differs by cloth (`SCHEMES`).
 
-Detection (numpy + scipy.ndimage, no OpenCV): on the cloth's pixels, a pixel is a marker pixel
-when its saturation exceeds the cloth's median saturation by `saturation_margin` and its chroma
-(max - min channel) is at least `min_chroma`; it belongs to the hue band it falls in. Each band's
-mask is closed and opened (small speckle of the cloth's printed pattern goes), its connected
-components of at least `min_area_px` (at 720 px, scaled with the image) are marker blobs, and
-the largest ones up to the band's number of keypoints are kept. A blob's keypoint is its area
-centroid.
+Detection (numpy + scipy.ndimage, no OpenCV): on the cloth's pixels (the depth image's
+non-background), a pixel is a marker pixel when its saturation exceeds the cloth's median
+saturation by `saturation_margin` and its chroma (max - min channel) is at least `min_chroma`; it
+belongs to the hue band it falls in. Each band's mask is closed and opened (speckle of the printed
+pattern goes); a connected component is a marker blob when it is large enough (`min_area_px`),
+compact (`max_elongation`), wide enough (`min_width_px`) and saturated enough on average
+(`blob_saturation_margin`, a hysteresis: faint rims join a patch, faint patches alone do not
+count). Blobs closer than `merge_px` are one marker (the largest stays), and per colour the
+largest ones up to its number of keypoints are kept. A blob's keypoint is its area centroid.
+Sizes are given at 720 px and scale with the image.
+
+What it finds in the release (10 photos per cloth): 61 / 68 / 64 / 84 markers on the template
+square / larger square / rectangle / shirt, all 9 on each flat photo. Checked by eye on the
+template square, about 6 visible markers are missed (pale or half-hidden patches) and no blob is
+a false marker; on the striped larger square some stripe fragments still pass. The smaller
+square has no scheme (see `SCHEMES`).
 
 Naming: a square's corners look alike, so the blobs of each colour are assigned to that colour's
 keypoints by the assignment whose keypoints best fit the flat template under a rigid motion of
 the image plane (rotation + translation, no mirror, the registered scale): the flat-most reading.
 It is a proposal for a person to check and correct in their labelling tool (COCO JSON, as
-`write_proposals` writes it), then import like any other labels.
+`propose_labels` writes it), then import like any other labels.
 """
 
 from __future__ import annotations
