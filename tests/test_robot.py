@@ -12,14 +12,17 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 pytest.importorskip("pybullet")
 
-from trtm_bench.cloth.actions import fling, pick_place  # noqa: E402
-from trtm_bench.robot.check import BulletRobot, fk_agreement  # noqa: E402
-from trtm_bench.robot.cli import register, rest_cloth  # noqa: E402
-from trtm_bench.robot.ik import DOWN, ArmIK  # noqa: E402
-from trtm_bench.robot.trajectory import (order_fling_picks, reached_gripper_trajectory,  # noqa: E402
-                                         solve_gripper_trajectory, solve_trajectory)
-from trtm_bench.robot.yumi import (ARM_JOINTS_R, BASE_XYZ, GRIPPER_BASE, MOUNT_L, TCP_Z, YuMi,  # noqa: E402
-                                   joint_name)
+from trtm_bench.cloth.actions import fling, pick_place
+from trtm_bench.robot.check import BulletRobot, fk_agreement
+from trtm_bench.robot.cli import register, rest_cloth
+from trtm_bench.robot.ik import DOWN, ArmIK
+from trtm_bench.robot.trajectory import (
+    order_fling_picks,
+    reached_gripper_trajectory,
+    solve_gripper_trajectory,
+    solve_trajectory,
+)
+from trtm_bench.robot.yumi import ARM_JOINTS_R, BASE_XYZ, GRIPPER_BASE, MOUNT_L, TCP_Z, YuMi, joint_name
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +75,8 @@ def test_tool_point_matches_the_facts_table(robot, rng):
             for k, (suffix, xyz, rpy, _, _) in enumerate(ARM_JOINTS_R):
                 if k == 0 and arm == "l":
                     xyz, rpy = MOUNT_L
-                t = t @ _tf(xyz, rpy) @ _rz(q[robot.model.joints[robot.model.getJointId(joint_name(arm, suffix))].idx_q])
+                idx = robot.model.joints[robot.model.getJointId(joint_name(arm, suffix))].idx_q
+                t = t @ _tf(xyz, rpy) @ _rz(q[idx])
             t = t @ _tf(*GRIPPER_BASE) @ _tf((0, 0, TCP_Z), (0, 0, 0))
             p, rot = robot.tcp(q, arm)
             np.testing.assert_allclose(p, t[:3, 3], atol=1e-12)
@@ -229,3 +233,12 @@ def test_cli_writes_a_loadable_urdf(tmp_path, capsys):
     report = json.loads((tmp_path / "check.json").read_text())
     assert len(report["rows"]) == 1 and report["fk_agreement"]["max_position_error_m"] < 1e-6
     assert {"robot_ok", "robot_unreached_frames", "robot_collision_free"} <= set(report["rows"][0])
+
+
+def test_body_placement_reaches_the_action_workspace():
+    from trtm_bench.robot.cli import run_place
+
+    near, far = run_place([-0.40, -1.0], trials=2, seed=3)
+    for action in ("fling", "pick_place", "drag"):
+        assert near[f"{action}_reached"] >= 0.95, near
+        assert far[f"{action}_reached"] < 0.5, far

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import tempfile
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -94,11 +94,12 @@ class BulletRobot:
         # Link groups: which links may touch the table, and the two arms.
         self.fingers = [i for n, i in self.link_index.items() if "_finger_" in n]
         self.arm_links = {arm: [i for n, i in self.link_index.items()
-                                if (n.startswith("yumi_link_") and n.endswith(f"_{arm}")) or n.startswith(f"gripper_{arm}_")]
+                                if (n.startswith("yumi_link_") and n.endswith(f"_{arm}"))
+                                or n.startswith(f"gripper_{arm}_")]
                           for arm in ARMS}
         self.names = {i: n for n, i in self.link_index.items()}
 
-    def __enter__(self) -> "BulletRobot":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -154,7 +155,8 @@ class BulletRobot:
         t, a = self.collisions(q, margin=horizon)
         return (min((d for _, d in t), default=horizon), min((d for _, d in a), default=horizon))
 
-    def check_trajectory(self, q: np.ndarray, margin: float | None = None, stride: int | None = None) -> CollisionReport:
+    def check_trajectory(self, q: np.ndarray, margin: float | None = None,
+                         stride: int | None = None) -> CollisionReport:
         """Collisions along `q [T, nq]`, every `stride`-th frame and the last; `margin` m of clearance asked."""
         q = np.asarray(q, float)
         margin = self.margin if margin is None else float(margin)

@@ -1,4 +1,5 @@
-"""`trtm-bench robot ...`: write the model's URDF; check reach, limits and collisions on random actions."""
+"""`trtm-bench robot ...`: write the model's URDF; check reach, limits and collisions on random actions;
+measure the workspace reach of body placements."""
 
 from __future__ import annotations
 
@@ -21,6 +22,16 @@ def _base(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def _floats(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated metres, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated metres, got {text!r}")
+    return values
+
+
 def cmd_urdf(args: argparse.Namespace) -> int:
     from trtm_bench.io import atomic_write_text
     from trtm_bench.robot.yumi import make_urdf
@@ -40,7 +51,8 @@ def rest_cloth(template_name: str) -> tuple[Any, np.ndarray]:
     return template, template.vertices_rest + np.array([0.0, 0.0, p.table_height + p.thickness / 2])
 
 
-def run_check(action: str, trials: int, seed: int = 0, template_name: str = "template_square", min_pick_distance: float = 0.15,
+def run_check(action: str, trials: int, seed: int = 0, template_name: str = "template_square",
+              min_pick_distance: float = 0.15,
               fk_configurations: int = 100, stride: int = 2) -> dict[str, Any]:
     """Random `action` trials ('fling' or 'pick_place') on a flat cloth through the robot: per trial the
     trajectory report and the collision report (every `stride`-th frame), plus Pinocchio-vs-pybullet
@@ -103,6 +115,76 @@ def format_check(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def workspace_points(trials: int, seed: int = 0, template_name: str = "template_square", every: int = 25,
+                     min_pick_distance: float = 0.15, base_xyz: tuple[float, float, float] | None = None
+                     ) -> dict[str, np.ndarray]:
+    """Gripper points (every `every`-th frame) of random flings (picks ordered so the pull-back heads
+    to a robot at `base_xyz`), pick-places and drags on a flat cloth: `{action: [N, 3]}` m."""
+    from trtm_bench.cloth.actions import fling, pick_place, sample_drag
+    from trtm_bench.robot.yumi import BASE_XYZ
+
+    base = BASE_XYZ if base_xyz is None else base_xyz
+    rng = np.random.default_rng(seed)
+    template, vertices = rest_cloth(template_name)
+    out: dict[str, list[np.ndarray]] = {"fling": [], "pick_place": [], "drag": []}
+    for _ in range(trials):
+        while True:
+            a, b = vertices[rng.integers(len(vertices)), :2], vertices[rng.integers(len(vertices)), :2]
+            if np.linalg.norm(a - b) >= min_pick_distance:
+                break
+        normal = np.array([-(b - a)[1], (b - a)[0]])
+        if float(-normal @ np.asarray(base[:2])) < 0:
+            a, b = b, a
+        out["fling"].append(fling(vertices, template, a, b)[0].positions[0][:, ::every].reshape(-1, 3))
+        p = vertices[rng.integers(len(vertices)), :2]
+        angle = rng.uniform(0, 2 * np.pi)
+        place = p + rng.uniform(0.05, 0.2) * np.array([np.cos(angle), np.sin(angle)])
+        out["pick_place"].append(pick_place(vertices, template, p, place)[0].positions[0, 0, ::every])
+        out["drag"].append(sample_drag(vertices, template, rng)[0].positions[0, 0, ::every])
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def run_place(xs: list[float], trials: int = 30, seed: int = 0, restarts: int = 4) -> list[dict[str, Any]]:
+    """For each body x (m, on the table, facing +x): the fraction of workspace points of
+    `workspace_points` each arm on its side reaches, and reaches pointing straight down."""
+    from tqdm import tqdm
+
+    from trtm_bench.robot.ik import DOWN, ArmIK
+    from trtm_bench.robot.yumi import YuMi
+
+    rows = []
+    for x in tqdm(xs, desc="body x", unit="pose", disable=None):
+        robot = YuMi(base_xyz=(x, 0.0, 0.0))
+        points = workspace_points(trials, seed, base_xyz=robot.base_xyz)
+        iks = {a: ArmIK(robot, a, seed=seed) for a in "rl"}
+        row: dict[str, Any] = {"base_x": x}
+        for action, pts in points.items():
+            reached = down = 0
+            for p in pts:
+                ik = iks["r" if p[1] <= 0 else "l"]
+                res = ik.solve(p, axis=DOWN, restarts=restarts, classify=False)
+                down += res.ok
+                reached += res.ok or ik.solve(p, restarts=restarts, classify=False).ok
+            row[f"{action}_reached"] = reached / len(pts)
+            row[f"{action}_down"] = down / len(pts)
+            row[f"{action}_points"] = len(pts)
+        rows.append(row)
+    return rows
+
+
+def cmd_place(args: argparse.Namespace) -> int:
+    from trtm_bench.io import atomic_write_json
+
+    rows = run_place(list(args.x), trials=args.trials, seed=args.seed)
+    if args.json:
+        atomic_write_json(args.json, rows)
+    print(f"{'body x m':>8} " + " ".join(f"{a + ' reached/down':>24}" for a in ("fling", "pick_place", "drag")))
+    for r in rows:
+        print(f"{r['base_x']:>8.2f} " + " ".join(f"{r[a + '_reached']:>15.2f} / {r[a + '_down']:.2f}"
+                                               for a in ("fling", "pick_place", "drag")))
+    return 0
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from trtm_bench.io import atomic_write_json
 
@@ -134,3 +216,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="fling picks at least this far apart, m (closer grippers collide)")
     check.add_argument("--json", help="write the full report (per-trial metrics and messages) here")
     check.set_defaults(func=cmd_check)
+
+    place = rsub.add_parser("place", help="workspace reach of random actions for several body positions")
+    place.add_argument("--x", type=_floats, default=[-0.55, -0.45, -0.40, -0.35, -0.25],
+                       help="body x positions to try, m, comma-separated")
+    place.add_argument("--trials", type=int, default=30)
+    place.add_argument("--seed", type=int, default=0)
+    place.add_argument("--json", help="write the rows here")
+    place.set_defaults(func=cmd_place)

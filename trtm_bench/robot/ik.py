@@ -170,6 +170,7 @@ class ArmIK:
         n = len(q)
         it = 0
         history: list[float] = []
+        prev_ae = np.inf
         for it in range(1, (o.max_iter if max_iter is None else max_iter) + 1):
             p, z, jac = self._kinematics(q)
             e_pos = target - p

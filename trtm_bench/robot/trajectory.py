@@ -16,8 +16,9 @@ not a motion that tracks the gripper path; it is reported as a discontinuity.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ class TrajectoryOptions:
     than this from straight down is reported; tol_report: a frame counts as reached within this, m.
     """
 
-    ik: IKOptions = IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.02)
+    ik: IKOptions = field(default_factory=lambda: IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.02))
     attempts: int = 3
     repairs: int = 3
     grasp_restarts: int = 16
@@ -406,7 +407,8 @@ def reached_gripper_trajectory(trajectory, solutions: Sequence[JointTrajectory],
     from trtm_bench.cloth.trajectory import GripperTrajectory
 
     if len(solutions) != trajectory.batch_size:
-        raise ValueError(f"reached_gripper_trajectory: expected {trajectory.batch_size} solutions, got {len(solutions)}")
+        raise ValueError(f"reached_gripper_trajectory: expected {trajectory.batch_size} solutions, "
+                         f"got {len(solutions)}")
     items = []
     for b, jt in enumerate(solutions):
         n = int(trajectory.lengths[b])

@@ -46,9 +46,11 @@ FINGER_VELOCITY = 0.025  # m/s, not among the facts: a slow servo finger
 # --- this project's choices -----------------------------------------------------------------------
 FINGER_PAD_Z = 0.03  # pinch point past the finger joints, m (finger shape is not among the facts)
 TCP_Z = FINGER_BASE_Z + FINGER_PAD_Z
-# Where the body frame stands in the trial world: on the table (z = 0), behind the cloth on -x, facing +x.
-# Measured with `trtm-bench robot place` over the fling and drag workspace of the 0.30 m square
-# (reach falls off beyond ~0.45 m from the shoulders and the arms fold into the body closer in).
+# Where the body frame stands in the trial world: on the table (z = 0), behind the cloth on -x, facing +x,
+# the camera above the cloth. `trtm-bench robot place` (30 random flings, pick-places and drags of the
+# 0.30 m square, every 25th gripper point) reaches at x = -0.40: fling 100 % (99 % pointing straight
+# down), pick-place 100 % (99 %), drag 100 % (96 %); at -0.55 far picks fall out of reach (fling 98 %,
+# drag 92 %) and at -0.25 the fling's pull-back lands against the body (87 % pointing down).
 BASE_XYZ = (-0.40, 0.0, 0.0)
 TABLE_TOP_Z = 0.0
 
@@ -118,8 +120,8 @@ def make_urdf(base_xyz: tuple[float, float, float] = BASE_XYZ, base_yaw: float =
     parts = [f'<?xml version="1.0"?>\n<robot name={quoteattr(name)}>',
              '<link name="world"/>',
              f'<link name="yumi_body">{_inertial(15.0)}{_box(*_BODY_BOX)}</link>',
-             '<joint name="yumi_base_joint" type="fixed"><parent link="world"/><child link="yumi_body"/>'
-             f'<origin xyz="{_xyz(base_xyz)}" rpy="0 0 {_f(base_yaw)}"/></joint>']
+             ('<joint name="yumi_base_joint" type="fixed"><parent link="world"/><child link="yumi_body"/>'
+              f'<origin xyz="{_xyz(base_xyz)}" rpy="0 0 {_f(base_yaw)}"/></joint>')]
     for arm in ARMS:
         parent = "yumi_body"
         for k, (suffix, xyz, rpy, lo, hi) in enumerate(ARM_JOINTS_R):
@@ -128,8 +130,9 @@ def make_urdf(base_xyz: tuple[float, float, float] = BASE_XYZ, base_yaw: float =
             link = f"yumi_link_{suffix}_{arm}"
             nxt = ARM_JOINTS_R[k + 1][1] if k + 1 < len(ARM_JOINTS_R) else GRIPPER_BASE[0]
             radius = _LINK_RADIUS["7w" if k + 1 == len(ARM_JOINTS_R) else suffix]
+            ball = f'<geometry><sphere radius="{_f(radius)}"/></geometry>'
             geom = _cylinder(nxt, radius) if np.linalg.norm(nxt) > 0.02 else \
-                f'<collision><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="{_f(radius)}"/></geometry></collision>'
+                f'<collision><origin xyz="0 0 0" rpy="0 0 0"/>{ball}</collision>'
             parts.append(f'<link name="{link}">{_inertial(1.0)}{geom}</link>')
             parts.append(
                 f'<joint name="{joint_name(arm, suffix)}" type="revolute"><parent link="{parent}"/>'
