@@ -1,9 +1,14 @@
 """Gripper trajectories -> joint trajectories of both YuMi arms, with a report of what was not reached.
 
 Every frame of the gripper programme is solved by `ArmIK`, warm-started from the previous frame's
-solution (so the arm follows one continuous branch), with random restarts only where the warm start
-fails. The tool axis is asked to point down as a secondary task (a pinch grasp comes from above; the
-position is what must be met). Nothing is clipped: a frame whose target is not reached keeps the
+solution (so the arm follows one continuous branch), with a search for the nearest solution only where
+the warm start fails. The tool axis is asked to point down as a secondary task (a pinch grasp comes
+from above; the position is what must be met) and the elbows are pushed outwards in the null space
+(arms folded across each other collide). The first frame, which decides the branch, is tried from a few
+distinct solutions (grasp pointing down, elbow furthest out first); where the followed branch still
+runs into a joint stop and jumps, a backward pass from the branch after the jump often gives a
+continuous trajectory (`_repair_jumps`). With two grippers the swapped arm assignment is tried when
+the first one fails. Nothing is clipped: a frame whose target is not reached keeps the
 best in-limit solution, is marked `ok = False` with its reason, and `reached` holds where the gripper
 actually is (forward kinematics of `q`), so the cloth can be re-simulated following the robot.
 

@@ -220,7 +220,8 @@ class YuMi:
 
     @cached_property
     def home(self) -> np.ndarray:
-        """A rest posture inside the limits, arms folded in front of the body, fingers open: `[nq]` rad/m."""
+        """The rest posture, inside the limits, fingers open: `[nq]` rad/m (tool points 0.35 m ahead of
+        the body, 0.2 m to each side, 0.15 m up, pointing down)."""
         q = np.zeros(self.nq)
         # Found by IK: each tool point 0.35 m ahead of the body, 0.2 m to its side, 0.15 m up, pointing
         # down, the solution farthest from the joint stops (chain order 1, 2, 7, 3, 4, 5, 6).
