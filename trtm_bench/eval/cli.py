@@ -1,0 +1,76 @@
+"""`trtm-bench evaluate` and `trtm-bench report tables`: the evaluation verbs."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from trtm_bench.eval.evaluate import evaluate
+    from trtm_bench.io import atomic_write_json
+
+    if args.synthetic is None and args.release is None:
+        raise SystemExit("evaluate: give --synthetic DIR and/or --release DIR (nothing to evaluate on)")
+    result = evaluate(args.checkpoint, args.variant, synthetic=args.synthetic, release=args.release,
+                      labels=args.labels, test_rotations=1 if args.no_test_aug else 8,
+                      image_size=args.image_size, synthetic_split=args.split, release_split=args.release_split,
+                      batch_size=args.batch, sources=args.sources, seed=args.seed,
+                      coordinate_mean=args.coordinate_mean)
+    atomic_write_json(args.out, result)
+    for name, src in result["sources"].items():
+        cells = ", ".join(f"{k} {v['mean']:.1f}" for k, v in src["metrics"].items() if v["mean"] is not None)
+        print(f"{name}: {src['n_samples']} samples" + (f"; {cells}" if cells else f"; {src['missing'] or 'no values'}"))
+    print(f"{args.out}: variant {args.variant}")
+    return 0
+
+
+def cmd_report_tables(args: argparse.Namespace) -> int:
+    from trtm_bench.report.tables import write_tables
+
+    paths = write_tables(args.results, args.out, table1_variant=args.table1_variant, seed=args.seed)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _sources(text: str) -> tuple[str, ...]:
+    from trtm_bench.eval.evaluate import SOURCES
+
+    names = tuple(v for v in text.split(",") if v)
+    bad = [n for n in names if n not in SOURCES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names of {list(SOURCES)}, got {text!r}")
+    return names
+
+
+def register(sub) -> None:
+    """Adds `evaluate` and `report tables` to the `trtm-bench` subcommands (an argparse subparsers object)."""
+    ev = sub.add_parser("evaluate", help="metrics of a checkpoint on the Table 1 sources, as JSON")
+    ev.add_argument("--checkpoint", required=True, help="a best.pt of `trtm-bench train`")
+    ev.add_argument("--variant", required=True, help="model variant name (a Table 2 row, e.g. synthetic_trained)")
+    ev.add_argument("--out", required=True, help="the result JSON")
+    ev.add_argument("--synthetic", help="a generated data folder (T_simu: its --split split)")
+    ev.add_argument("--release", help="the TRTM release root (T_blender and the real cloths)")
+    ev.add_argument("--labels", help="keypoint labels of the real images (<cloth>/real/<split>/{:06d}.keypoints.json)")
+    ev.add_argument("--no-test-aug", action="store_true", help="no 8-rotation test-time selection")
+    ev.add_argument("--split", default="test", help="split of the synthetic data (default test)")
+    ev.add_argument("--release-split", default="test", help="split folder of the release (default test)")
+    ev.add_argument("--sources", type=_sources, default=None, help="comma-separated columns (default all)")
+    ev.add_argument("--image-size", type=int, default=None, help="release images at this size (default native)")
+    ev.add_argument("--batch", type=int, default=8)
+    ev.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    ev.add_argument("--coordinate-mean", action="store_true",
+                    help="position errors averaged over x, y, z too (the authors' code; 1/3 of Eq. 9)")
+    ev.set_defaults(func=cmd_evaluate)
+
+    rep = sub.add_parser("report", help="regenerated tables and figures")
+    rep_sub = rep.add_subparsers(dest="report_command", required=True)
+    tab = rep_sub.add_parser("tables", help="Tables 1 and 2 (md, csv, tex) from evaluation JSONs")
+    tab.add_argument("--results", required=True, help="folder of evaluation results (*.json, one per variant)")
+    tab.add_argument("--out", default="reports", help="output folder (default reports/)")
+    tab.add_argument("--table1-variant", default="synthetic_trained", help="the variant Table 1 shows")
+    tab.add_argument("--seed", type=int, default=0, help="bootstrap seed of the paired differences")
+    tab.set_defaults(func=cmd_report_tables)
