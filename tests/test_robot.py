@@ -13,12 +13,14 @@ pin = pytest.importorskip("pinocchio")
 pytest.importorskip("pybullet")
 
 from trtm_bench.cloth.actions import fling, pick_place
+from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.robot.check import BulletRobot, fk_agreement
 from trtm_bench.robot.cli import register, rest_cloth
 from trtm_bench.robot.ik import DOWN, ArmIK
 from trtm_bench.robot.trajectory import (
     order_fling_picks,
     reached_gripper_trajectory,
+    solve_gripper_trajectories,
     solve_gripper_trajectory,
     solve_trajectory,
 )
@@ -81,6 +83,16 @@ def test_tool_point_matches_the_facts_table(robot, rng):
             p, rot = robot.tcp(q, arm)
             np.testing.assert_allclose(p, t[:3, 3], atol=1e-12)
             np.testing.assert_allclose(rot, t[:3, :3], atol=1e-12)
+
+
+def test_link_poses_place_every_link(robot, rng):
+    q = robot.random_configuration(rng)
+    poses = robot.link_poses(q)
+    assert set(poses) == set(robot.link_names) and "gripper_r_tcp" in poses and "world" not in poses
+    xyz, quat = poses["gripper_l_tcp"]
+    p, rot = robot.tcp(q, "l")
+    np.testing.assert_allclose(xyz, p, atol=1e-12)
+    np.testing.assert_allclose(pin.Quaternion(quat[3], *quat[:3]).toRotationMatrix(), rot, atol=1e-12)
 
 
 def test_fk_pinocchio_and_pybullet_agree(robot, rng):
@@ -185,6 +197,14 @@ def test_pick_place_uses_one_arm_and_resimulation_follows_the_robot(robot, cloth
     slow = reached_gripper_trajectory(traj, [jt], retime=True)
     assert slow.n_frames == int(np.floor(jt.t[-1] / traj.frame_dt + 1e-9)) + 1 >= traj.n_frames
     np.testing.assert_allclose(slow.positions[0, 0, -1], jt.reached[-1, 0])
+    # A batch: the mirrored pick-place rides the left arm.
+    mirrored = pick_place(vertices, template, np.array([0.1, 0.1]), np.array([0.0, 0.2]))[0]
+    batch = GripperTrajectory.stack([traj, mirrored])
+    sols = solve_gripper_trajectories(robot, batch)
+    assert [s.arms for s in sols] == [("r",), ("l",)] and all(s.report.ok for s in sols)
+    follow = reached_gripper_trajectory(batch, sols)
+    for b, s in enumerate(sols):
+        np.testing.assert_allclose(follow.positions[b, 0, : s.n_frames], s.reached[:, 0])
 
 
 def test_bad_input_is_named(robot):

@@ -22,6 +22,7 @@ from trtm_bench.robot.trajectory import (
     default_arms,
     order_fling_picks,
     reached_gripper_trajectory,
+    solve_gripper_trajectories,
     solve_gripper_trajectory,
     solve_trajectory,
 )
@@ -30,7 +31,7 @@ from trtm_bench.robot.yumi import ARMS, BASE_XYZ, TABLE_TOP_Z, YuMi, make_urdf
 __all__ = [
     "ARMS", "BASE_XYZ", "DOWN", "TABLE_TOP_Z", "ArmIK", "IKOptions", "IKResult", "JointTrajectory",
     "TrajectoryOptions", "TrajectoryReport", "YuMi", "default_arms", "make_urdf", "order_fling_picks",
-    "reached_gripper_trajectory", "solve_gripper_trajectory", "solve_trajectory",
+    "reached_gripper_trajectory", "solve_gripper_trajectories", "solve_gripper_trajectory", "solve_trajectory",
 ]
 
 

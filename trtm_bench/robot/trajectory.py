@@ -402,6 +402,16 @@ def solve_gripper_trajectory(robot: YuMi, trajectory, index: int = 0, arms: Sequ
                             checker=checker)
 
 
+def solve_gripper_trajectories(robot: YuMi, trajectory, arms: Sequence[str] | None = None,
+                               options: TrajectoryOptions = TrajectoryOptions(), seed: int = 0,
+                               checker: Any = None) -> list[JointTrajectory]:
+    """`solve_gripper_trajectory` for every cloth of a batch (cloth b seeded `seed + b`)."""
+    from tqdm import tqdm
+
+    return [solve_gripper_trajectory(robot, trajectory, b, arms=arms, options=options, seed=seed + b, checker=checker)
+            for b in tqdm(range(trajectory.batch_size), desc="robot IK", unit="cloth", disable=None, leave=False)]
+
+
 def reached_gripper_trajectory(trajectory, solutions: Sequence[JointTrajectory], retime: bool = False):
     """The cloth programme with each gripper moved to where the robot actually takes it.
 

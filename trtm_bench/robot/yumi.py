@@ -260,6 +260,25 @@ class YuMi:
         pin.updateFramePlacements(self.model, self.data)
         return np.stack([self.data.oMf[self.model.getFrameId(f)].translation.copy() for f in frames])
 
+    @cached_property
+    def link_names(self) -> tuple[str, ...]:
+        """The URDF links, world excluded, in model order."""
+        import pinocchio as pin
+
+        return tuple(f.name for f in self.model.frames if f.type == pin.FrameType.BODY and f.name != "world")
+
+    def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """World pose of every URDF link at `q [nq]`: `{link: (xyz [3] m, quaternion xyzw [4])}` (what a
+        viewer needs to place the URDF's visuals as children of the world frame)."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        out = {}
+        for name in self.link_names:
+            m = self.data.oMf[self.model.getFrameId(name)]
+            out[name] = (m.translation.copy(), pin.Quaternion(m.rotation).coeffs().copy())  # x, y, z, w
+        return out
+
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """A uniform configuration inside the limits (shrunk by `margin` rad/m each side): `[nq]`."""
         lo, hi = self.lower + margin, self.upper - margin
