@@ -247,12 +247,15 @@ def test_cli_writes_a_loadable_urdf(tmp_path, capsys):
     assert args.func(args) == 0
     model = pin.buildModelFromXML(out.read_text())
     assert model.nq == 18
-    args = parser.parse_args(["robot", "check", "--trials", "1", "--json", str(tmp_path / "check.json")])
+    args = parser.parse_args(["robot", "check", "--trials", "1", "--json", str(tmp_path / "check.json"),
+                              "--summary", str(tmp_path / "summary.json")])
     assert args.func(args) == 0
     assert "FK Pinocchio vs pybullet" in capsys.readouterr().out
     report = json.loads((tmp_path / "check.json").read_text())
     assert len(report["rows"]) == 1 and report["fk_agreement"]["max_position_error_m"] < 1e-6
     assert {"robot_ok", "robot_unreached_frames", "robot_collision_free"} <= set(report["rows"][0])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["trials"] == 1 and summary["reached_within_limits"] == float(report["rows"][0]["robot_ok"])
 
 
 def test_body_placement_reaches_the_action_workspace():

@@ -94,6 +94,20 @@ def run_check(action: str, trials: int, seed: int = 0, template_name: str = "tem
             "fk_agreement": fk, "rows": rows}
 
 
+def summarize_check(report: dict[str, Any]) -> dict[str, Any]:
+    """Flat metrics of a check report (fractions over its trials), for `dvc metrics`."""
+    rows = report["rows"]
+    n = max(len(rows), 1)
+    return {"action": report["action"], "trials": len(rows),
+            "reached_within_limits": sum(r["robot_ok"] for r in rows) / n,
+            "collision_free": sum(r["robot_collision_free"] for r in rows) / n,
+            "unreached_frames": int(sum(r["robot_unreached_frames"] for r in rows)),
+            "discontinuities": int(sum(r["robot_discontinuities"] for r in rows)),
+            "median_time_scale": float(np.median([r["robot_time_scale"] for r in rows])) if rows else 0.0,
+            "max_time_scale": float(max((r["robot_time_scale"] for r in rows), default=0.0)),
+            "fk_max_position_error_m": float(report["fk_agreement"]["max_position_error_m"])}
+
+
 def format_check(report: dict[str, Any]) -> str:
     """The check report as a text table and a summary line."""
     head = f"{'trial':>5} {'ok':>3} {'arms':>4} {'unreached':>9} {'jumps':>5} {'time x':>6} {'tilt deg':>8} " \
@@ -192,6 +206,8 @@ def cmd_check(args: argparse.Namespace) -> int:
                        min_pick_distance=args.min_pick_distance)
     if args.json:
         atomic_write_json(args.json, report)
+    if args.summary:
+        atomic_write_json(args.summary, summarize_check(report))
     print(format_check(report))
     return 0
 
@@ -215,6 +231,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--min-pick-distance", type=float, default=0.15,
                        help="fling picks at least this far apart, m (closer grippers collide)")
     check.add_argument("--json", help="write the full report (per-trial metrics and messages) here")
+    check.add_argument("--summary", help="write flat metrics (fractions over the trials) here")
     check.set_defaults(func=cmd_check)
 
     place = rsub.add_parser("place", help="workspace reach of random actions for several body positions")
