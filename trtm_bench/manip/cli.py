@@ -97,14 +97,21 @@ def _report(out: str, summary: dict) -> None:
 def cmd_dual_arm(args: argparse.Namespace) -> int:
     from trtm_bench.cloth.templates import get_template
     from trtm_bench.manip.policies import QueryingPolicy, RandomPairPolicy
-    from trtm_bench.manip.querying import load_querying
+    from dataclasses import asdict
+
+    from trtm_bench.manip.querying import fling_ranges, load_querying
     from trtm_bench.manip.trials import run_trials
 
     _threads()
     template = get_template(args.template)
+    fling = fling_ranges(json.loads(args.fling) if args.fling else None)
     source = make_source(args.mesh, template, args.checkpoint, args.noise, args.test_rotations)
     if args.policy == "ours":
-        lists = load_querying(_need(args.querying, "querying list", "trtm-bench trial querying"), template)
+        path = _need(args.querying, "querying list", "trtm-bench trial querying")
+        lists = load_querying(path, template)
+        if lists.get("fling") != asdict(fling):
+            raise SystemExit(f"{path}: field fling {lists.get('fling')} is not the fling of these trials "
+                             f"{asdict(fling)} (pass the list's --fling, or remake the list)")
         policy = QueryingPolicy(lists, args.target, template)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
@@ -112,7 +119,7 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
         from trtm_bench.manip.value_net import ValueNetPolicy, load
 
         policy = ValueNetPolicy(load(_need(args.value_net, "value network", "trtm-bench trial train --baseline value-net")))
-    _report(args.out, run_trials(_spec(args, "dual-arm", args.target), args.out, source, policy))
+    _report(args.out, run_trials(_spec(args, "dual-arm", args.target), args.out, source, policy, fling=fling))
     return 0
 
 
@@ -186,6 +193,7 @@ def register(sub) -> None:
     da.add_argument("--policy", choices=("ours", "random", "value-net"), default="ours")
     da.add_argument("--querying", default=DEFAULT_QUERYING)
     da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
+    da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')
     _common(da)
     da.set_defaults(func=cmd_dual_arm)
 
@@ -201,6 +209,23 @@ def register(sub) -> None:
     f5.add_argument("--out", default="reports/fig5.png")
     f5.add_argument("--csv", default="reports/fig5.csv")
     f5.set_defaults(func=cmd_fig5)
+
+
+def stage_params(path: str) -> dict:
+    """The `manip` section of params.yaml plus `base.profile` and `base.seed`; errors name the field."""
+    import yaml
+
+    with open(path) as fh:
+        params = yaml.safe_load(fh)
+    try:
+        base, manip = params["base"], params["manip"]
+        manip = dict(manip, profile=base["profile"], seed=int(base["seed"]))
+        manip["count"] = int(manip["counts"][base["profile"]])
+        manip["baseline"] = dict(manip["baselines"][base["profile"]])
+    except (KeyError, TypeError) as exc:
+        raise SystemExit(f"{path}: missing field {exc} (expected base.profile, base.seed, manip.counts.<profile>, "
+                         "manip.baselines.<profile>)")
+    return manip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,14 @@ within `tolerance` of it, and so on. At run time the first level with a pair who
 both visible wins, and within that level the pair with the most visible member vertices (the
 authors' rule). Pairs whose flip broke in the simulator are kept out of the list.
 
+Why scores are averaged over the template's symmetries: the canonical cloth and the group layout
+are symmetric (8 symmetries for a square, 4 for a rectangle), so a pair and its mirror or rotated
+images flip the cloth into the same shape up to a rigid motion; what differs between their simulated
+outcomes is the sensitivity of a fling to its start (a chaotic swing), not the pair. Averaging each
+pair's score over its images present in the list removes that noise and gives levels of whole
+symmetry classes, like the authors' lists (flat: the 4 adjacent-corner pairs; rectangle: the 2
+opposite edge-midpoint pairs). The per-pair scores are kept as `raw_scores`.
+
 The list is a JSON file (`save_querying` / `load_querying`), made once per template and fling
 setting by the DVC stage `querying`.
 """
@@ -38,6 +46,10 @@ VERSION = 1
 # strikes the table mid-swing); 0.6 m/s flips it flat and folds it through diagonal corners and
 # opposite edge midpoints, as the authors' lists expect.
 MANIP_FLING = actions.FlingRanges(swing_speed=0.6)
+# The single-arm drag of every policy here. The default release height (0.01 m) drives the held patch
+# into cloth already lying at the place point and breaks the solver (strain > 0.5) on some crumpled
+# cloths; releasing at 0.02 m does not.
+MANIP_DRAG = actions.PickPlaceRanges(place_height=0.02)
 
 
 class QueryingError(ValueError):
@@ -75,6 +87,28 @@ def simulate_pairs(sim: ClothSimulator, pairs: np.ndarray, members: np.ndarray,
     picks = np.stack([pos[np.arange(len(pairs)), pairs[:, 0], :2], pos[np.arange(len(pairs)), pairs[:, 1], :2]], 1)
     result = sim.run(rest, flip_programmes(rest, sim.template, picks, ranges))
     return result.vertices, result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
+
+
+def group_symmetries(template: ClothTemplate, per_side: int = G.GROUPS_PER_SIDE) -> np.ndarray:
+    """The template's symmetries acting on group indices: `[S, G]` int64 (S = 8 square, 4 otherwise)."""
+    r, c = np.divmod(np.arange(per_side * per_side), per_side)
+    n = per_side - 1
+    maps = [(r, c), (n - r, n - c), (r, n - c), (n - r, c)]
+    if template.rows == template.cols and abs(template.size_x - template.size_y) < 1e-12:
+        maps += [(c, n - r), (n - c, r), (c, r), (n - c, n - r)]
+    return np.stack([rr * per_side + cc for rr, cc in maps]).astype(np.int64)
+
+
+def symmetrise(pairs: np.ndarray, scores: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
+    """Each pair's score averaged over its symmetric images present in `pairs` (NaNs skipped)."""
+    index = {(int(i), int(j)): k for k, (i, j) in enumerate(pairs)}
+    out = np.full(len(pairs), np.nan)
+    for k, (i, j) in enumerate(pairs):
+        images = {tuple(sorted((int(m[i]), int(m[j])))) for m in symmetries}
+        vals = [scores[index[p]] for p in images if p in index and np.isfinite(scores[index[p]])]
+        if vals and np.isfinite(scores[k]):
+            out[k] = float(np.mean(vals))
+    return out
 
 
 def band_levels(pairs: np.ndarray, scores: np.ndarray, tolerance: float) -> list[list[list[int]]]:
@@ -119,9 +153,15 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
         "coverage": [round(float(c), 5) for c in cloth_coverage(end, template)],
         "targets": {},
     }
+    symmetries = group_symmetries(template)
+
+    def listed(values: np.ndarray) -> list[float | None]:
+        return [None if not np.isfinite(v) else round(float(v), 5) for v in values]
+
     for target in targets:
-        scores = np.where(sound, silhouette_similarity(end, template, target), np.nan)
-        out["targets"][target] = {"scores": [None if not np.isfinite(s) else round(float(s), 5) for s in scores],
+        raw = np.where(sound, silhouette_similarity(end, template, target), np.nan)
+        scores = symmetrise(pairs, raw, symmetries)
+        out["targets"][target] = {"scores": listed(scores), "raw_scores": listed(raw),
                                   "levels": band_levels(pairs, scores, tolerance)}
     return out
 

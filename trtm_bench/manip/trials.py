@@ -215,6 +215,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                 if not alive[b]:
                     continue
                 rows[b][f"pair_{step}"] = "-".join(map(str, choices[b].pair)) if choices[b].pair else ""
+                rows[b][f"picks_{step}"] = " ".join(f"{v:.4f}" for v in np.ravel(choices[b].picks))
                 if "level" in choices[b].info:
                     rows[b][f"level_{step}"] = choices[b].info["level"]
                 logger.action(b, choices[b], traj, int(result.frames[b]), sim.step.frame_dt)
@@ -289,7 +290,7 @@ def _finite_json(obj: Any) -> Any:
 
 
 def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSimulator | None = None,
-               fling: actions.FlingRanges | None = None, drag: actions.PickPlaceRanges = actions.PickPlaceRanges(),
+               fling: actions.FlingRanges | None = None, drag: actions.PickPlaceRanges | None = None,
                progress: bool = True) -> dict[str, Any]:
     """Run (or finish) every trial of `spec` under `out`; returns the summary.
 
@@ -301,7 +302,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
         sim: the simulator (a default one of the spec's template).
         fling, drag: the dual-arm and single-arm actions.
     """
-    from trtm_bench.manip.querying import MANIP_FLING
+    from trtm_bench.manip.querying import MANIP_DRAG, MANIP_FLING
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -309,6 +310,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
     template = get_template(spec.template)
     sim = sim or ClothSimulator(template)
     fling = fling or MANIP_FLING
+    drag = drag or MANIP_DRAG
     masks = target_masks(template, spec.target)
     todo = [(tier, i) for tier in spec.tiers for i in range(spec.count) if not _result_path(out, tier, i).exists()]
     bar = tqdm(total=len(todo), desc=f"trials {spec.kind} {spec.policy} {spec.target}", unit="trial",

@@ -32,6 +32,7 @@ from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.io import atomic_write_bytes
 from trtm_bench.manip.observe import GroundTruthSource, View
 from trtm_bench.manip.policies import Choice
+from trtm_bench.manip.querying import MANIP_DRAG
 
 log = logging.getLogger(__name__)
 TRAIN_SEED_BASE = 9_000_000
@@ -185,7 +186,7 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: VCDConf
     rng = np.random.default_rng([seed, 2])
     samples: list[dict[str, np.ndarray]] = []
     done = 0
-    drag = actions.PickPlaceRanges()
+    drag = MANIP_DRAG
     bar = tqdm(total=n_samples, desc="vcd data", unit="drag", disable=not progress)
     while done < n_samples:
         m = min(batch, n_samples - done)

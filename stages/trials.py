@@ -1,0 +1,66 @@
+"""DVC stage `trials`: the baselines trained in the simulator, then every Fig. 5 trial at the profile's counts.
+
+Layout under data/trials: dual_arm/<target>/<gt|re|value-net|random>/ and single_arm/<ours|vcd>/, each
+with trials.csv, summary.json and episodes/. Trials resume (finished ones are skipped); a baseline
+model already trained is reused. Simu-RE runs only when the reconstruction checkpoint exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from trtm_bench.manip.cli import main as trial_main
+from trtm_bench.manip.cli import stage_params
+
+log = logging.getLogger("stages.trials")
+
+
+def run(argv: list[str]) -> None:
+    log.info("trtm-bench %s", " ".join(argv))
+    code = trial_main(argv)
+    if code:
+        raise SystemExit(code)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--querying", default="data/manip/querying.json")
+    parser.add_argument("--out", default="data/trials")
+    parser.add_argument("--baselines", default="data/manip/baselines")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    p = stage_params(args.params)
+    b, out, models = p["baseline"], Path(args.out), Path(args.baselines)
+    seed, count = str(p["seed"]), str(p["count"])
+    common = ["--count", count, "--seed", seed, "--template", p["template"], "--noise", str(p["noise"]),
+              "--test-rotations", str(p["test_rotations"])]
+    fling = ["--fling", json.dumps(p.get("fling") or {})]
+    vn, dyn = models / "value_net.pt", models / "vcd.pt"
+    if not vn.exists():
+        run(["trial", "train", "--baseline", "value-net", "--samples", str(b["value_net_samples"]),
+             "--epochs", str(b["value_net_epochs"]), "--seed", seed, "--out", str(vn)])
+    if not dyn.exists():
+        run(["trial", "train", "--baseline", "vcd", "--samples", str(b["vcd_samples"]),
+             "--epochs", str(b["vcd_epochs"]), "--seed", seed, "--out", str(dyn)])
+    checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
+    for target in ("flat", "triangle", "rectangle"):
+        base = ["trial", "dual-arm", "--target", target, *common, *fling]
+        run(base + ["--querying", args.querying, "--out", str(out / "dual_arm" / target / "gt")])
+        if checkpoint and checkpoint.exists():
+            run(base + ["--mesh", "re", "--checkpoint", str(checkpoint), "--querying", args.querying,
+                        "--out", str(out / "dual_arm" / target / "re")])
+        else:
+            log.warning("no reconstruction checkpoint %s: Simu-RE skipped", checkpoint)
+        run(base + ["--policy", "value-net", "--value-net", str(vn), "--out", str(out / "dual_arm" / target / "value-net")])
+        run(base + ["--policy", "random", "--out", str(out / "dual_arm" / target / "random")])
+    run(["trial", "single-arm", "--policy", "ours", *common, "--out", str(out / "single_arm" / "ours")])
+    run(["trial", "single-arm", "--policy", "vcd", "--vcd", str(dyn), "--shots", str(b["vcd_shots"]), *common,
+         "--out", str(out / "single_arm" / "vcd")])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,248 @@
+"""Manipulation: mesh groups, querying lists, metrics, the flip, and 2-trial runs of every command."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from trtm_bench.cloth.templates import square
+from trtm_bench.manip import groups as G
+from trtm_bench.manip.cli import main
+from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_vertices
+from trtm_bench.manip.querying import QueryingError, build_querying, load_querying, query_pair, save_querying
+from trtm_bench.manip.trials import bootstrap_ci
+
+SUBSET = list(G.CORNERS) + [10, 14]  # 15 pairs: corners, and one pair of opposite edge midpoints
+
+
+@pytest.fixture(scope="module")
+def template():
+    return square()
+
+
+@pytest.fixture(scope="module")
+def querying(tmp_path_factory, template):
+    """A tiny querying list (pairs among 6 groups), simulated once and cached as JSON."""
+    path = tmp_path_factory.mktemp("manip") / "querying.json"
+    save_querying(path, build_querying(template, group_subset=SUBSET))
+    return path
+
+
+def test_groups_cover_the_template_as_designed(template):
+    members = G.group_members(template)
+    assert members.shape == (25, 25)
+    assert set(members.ravel().tolist()) == set(range(template.n_vertices))  # every vertex in some group
+    rc = template.grid_coords[members][..., 1:]  # [G, 25, (row, col)]
+    for g in range(25):
+        r, c = divmod(g, 5)
+        assert rc[g, :, 0].min() == 4 * r and rc[g, :, 0].max() == 4 * r + 4
+        assert rc[g, :, 1].min() == 4 * c and rc[g, :, 1].max() == 4 * c + 4
+    # neighbours share one column (right) or one row (up) of 5 vertices; diagonal neighbours one vertex
+    assert len(set(members[0]) & set(members[1])) == 5
+    assert len(set(members[0]) & set(members[5])) == 5
+    assert len(set(members[0]) & set(members[6])) == 1
+    assert len(set(members[0]) & set(members[2])) == 0
+    corners = template.corners.tolist()  # bl, br, tl, tr
+    assert [corners[k] in members[g] for k, g in enumerate((0, 4, 20, 24))] == [True] * 4
+    assert 220 in members[G.CENTRE]
+
+
+def test_group_positions_and_visibility(template):
+    members = G.group_members(template)
+    pos = G.group_positions(template.vertices_rest, members)
+    np.testing.assert_allclose(pos[0, :2], [-0.12, -0.12], atol=1e-12)  # mean of rows/cols 0-4
+    np.testing.assert_allclose(pos[G.CENTRE], 0.0, atol=1e-12)
+    visible = np.ones(template.n_vertices, bool)
+    visible[members[3][:11]] = False  # 14 of 25 left: below the 15-vertex rule
+    visible[members[7][:10]] = False  # 15 left: still visible
+    vis = G.group_visibility(visible, members)
+    assert not vis[3] and vis[7] and vis.sum() == 24
+
+
+def test_flat_cloth_scores_one_against_itself(template):
+    flat = target_vertices(template, "flat")
+    assert cloth_coverage(flat, template) == pytest.approx(1.0, abs=2e-3)
+    assert silhouette_similarity(flat, template, "flat") == pytest.approx(1.0, abs=1e-6)
+    # wherever and however it lies
+    c, s = np.cos(0.7), np.sin(0.7)
+    moved = flat @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T + np.array([0.2, -0.1, 0.0])
+    assert silhouette_similarity(moved, template, "flat") > 0.97
+    # a flat cloth is not a triangle; a folded one is, and covers half
+    assert silhouette_similarity(flat, template, "triangle") < 0.2
+    tri = target_vertices(template, "triangle")
+    assert silhouette_similarity(tri, template, "triangle") == pytest.approx(1.0, abs=1e-6)
+    assert cloth_coverage(tri, template) == pytest.approx(0.5, abs=0.01)
+
+
+def test_querying_list_for_flat_puts_adjacent_corners_first(querying, template):
+    lists = load_querying(querying, template)
+    flat0 = {tuple(p) for p in lists["targets"]["flat"]["levels"][0]}
+    assert set(G.ADJACENT_CORNERS) <= flat0
+    assert not flat0 & set(G.DIAGONAL_CORNERS)
+    assert tuple(lists["targets"]["flat"]["levels"][0][0]) in G.ADJACENT_CORNERS
+    # the folded targets' level 0 are the authors' too: diagonal corners, opposite edge midpoints
+    assert {tuple(p) for p in lists["targets"]["triangle"]["levels"][0]} == set(G.DIAGONAL_CORNERS)
+    assert (10, 14) in {tuple(p) for p in lists["targets"]["rectangle"]["levels"][0]}
+
+
+def test_flip_through_adjacent_corners_stays_flat(querying):
+    lists = json.loads(querying.read_text())
+    for pair in G.ADJACENT_CORNERS:
+        k = [tuple(p) for p in lists["pairs"]].index(pair)
+        assert lists["sound"][k]
+        assert lists["coverage"][k] > 0.97
+        assert lists["targets"]["flat"]["scores"][k] > 0.95
+
+
+def test_query_pair_takes_the_first_level_with_a_visible_pair():
+    levels = [[[0, 4], [4, 24]], [[0, 24]]]
+    vis = np.ones(25, bool)
+    counts = np.full(25, 20)
+    counts[24] = 25
+    assert query_pair(levels, vis, counts) == ((4, 24), 0)  # most visible members within the level
+    vis[4] = False
+    assert query_pair(levels, vis, counts) == ((0, 24), 1)
+    vis[:] = False
+    assert query_pair(levels, vis, counts) == ((4, 24), -1)
+
+
+def test_querying_file_errors_name_the_file(tmp_path, template):
+    bad = tmp_path / "q.json"
+    bad.write_text("{not json")
+    with pytest.raises(QueryingError, match="q.json"):
+        load_querying(bad)
+    bad.write_text(json.dumps({"format": "trtm-bench querying list", "version": 1,
+                               "targets": {"flat": {"levels": [[[0, 99]]]}}}))
+    with pytest.raises(QueryingError, match="targets.flat.levels"):
+        load_querying(bad)
+
+
+def test_bootstrap_interval():
+    assert bootstrap_ci(np.full(10, 0.8)) == pytest.approx((0.8, 0.8))
+    lo, hi = bootstrap_ci(np.r_[np.zeros(50), np.ones(50)])
+    assert lo < 0.5 < hi and hi - lo < 0.3
+    assert np.isnan(bootstrap_ci(np.array([1.0]))[0])
+
+
+def _check_run(out, n_actions: int, dual: bool) -> list[dict]:
+    from trtm_bench.log.read import read_mcap, read_rrd
+
+    rows = list(csv.DictReader(open(out / "trials.csv")))
+    assert len(rows) == 2
+    for r in rows:
+        assert r["sound"] == "True"
+        for k in range(n_actions + 1):
+            assert 0.2 < float(r[f"coverage_{k}"]) < 1.05
+        ep = read_mcap(out / "episodes" / "drag" / f"{int(r['index']):05d}.mcap")
+        counts = ep.message_counts
+        assert counts["/camera/depth"] == n_actions + 1 and counts["/metrics"] == n_actions + 1
+        assert counts["/meshes/simulated"] == n_actions + 1 and counts["/grippers"] >= 2 * n_actions
+        assert read_rrd(out / "episodes" / "drag" / f"{int(r['index']):05d}.rrd").rows["/metrics/coverage"] == n_actions + 1
+    summary = json.loads((out / "summary.json").read_text())
+    final = summary["tiers"]["all"][summary["final"]]
+    assert summary["tiers"]["drag"]["n"] == 2 and final["ci_low"] <= final["mean"] <= final["ci_high"]
+    if dual:
+        assert all(float(r[f"similarity_{n_actions}"]) <= 1.0 for r in rows)
+    return rows
+
+
+def test_dual_arm_trials_gt(tmp_path, querying):
+    out = tmp_path / "flat"
+    args = ["trial", "dual-arm", "--target", "flat", "--mesh", "gt", "--count", "2", "--tiers", "drag",
+            "--querying", str(querying), "--out", str(out)]
+    assert main(args) == 0
+    rows = _check_run(out, 2, True)
+    assert all(r["pair_1"] for r in rows)
+    assert read_groups_chosen(out)
+    # a rerun finds every trial done; another spec is not mixed into the same folder
+    before = (out / "trials.csv").read_text()
+    assert main(args) == 0 and (out / "trials.csv").read_text() == before
+    with pytest.raises(ValueError, match="another spec"):
+        main(args[:3] + ["triangle"] + args[4:])
+
+
+def read_groups_chosen(out) -> bool:
+    from trtm_bench.log.read import read_mcap
+
+    return read_mcap(out / "episodes" / "drag" / "00000.mcap").message_counts.get("/groups", 0) == 2
+
+
+def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
+    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.gnn import TemplateGNN
+    from trtm_bench.model.train import save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = CONFIGS["tiny"]
+    model = TemplateGNN(cfg)
+    ck = tmp_path / "tiny.pt"
+    save_checkpoint(ck, model, torch.optim.Adam(model.parameters()), 0, float("inf"), cfg)
+    out = tmp_path / "tri_re"
+    assert main(["trial", "dual-arm", "--target", "triangle", "--mesh", "re", "--checkpoint", str(ck),
+                 "--test-rotations", "2", "--count", "2", "--tiers", "drag", "--querying", str(querying),
+                 "--out", str(out)]) == 0
+    _check_run(out, 1, True)
+    from trtm_bench.log.read import read_mcap
+
+    assert read_mcap(out / "episodes" / "drag" / "00000.mcap").message_counts["/meshes/reconstructed"] == 2
+
+
+def test_value_net_and_random_dual_arm(tmp_path):
+    net = tmp_path / "vn.pt"
+    assert main(["trial", "train", "--baseline", "value-net", "--samples", "4", "--epochs", "1", "--out", str(net)]) == 0
+    out = tmp_path / "va"
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "value-net", "--value-net", str(net),
+                 "--count", "2", "--tiers", "drag", "--out", str(out)]) == 0
+    _check_run(out, 1, True)
+    out = tmp_path / "rand"
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "random", "--count", "2",
+                 "--tiers", "drag", "--out", str(out)]) == 0
+    _check_run(out, 1, True)
+
+
+def test_single_arm_trials(tmp_path):
+    out = tmp_path / "ours"
+    assert main(["trial", "single-arm", "--policy", "ours", "--count", "2", "--tiers", "drag", "--out", str(out)]) == 0
+    _check_run(out, 4, False)
+    dyn = tmp_path / "vcd.pt"
+    assert main(["trial", "train", "--baseline", "vcd", "--samples", "4", "--epochs", "1", "--out", str(dyn)]) == 0
+    out = tmp_path / "vcd"
+    assert main(["trial", "single-arm", "--policy", "vcd", "--vcd", str(dyn), "--shots", "8", "--count", "2",
+                 "--tiers", "drag", "--out", str(out)]) == 0
+    _check_run(out, 4, False)
+
+
+def test_missing_inputs_are_named(tmp_path):
+    with pytest.raises(SystemExit, match="nothing.json"):
+        main(["trial", "dual-arm", "--target", "flat", "--count", "1", "--querying", str(tmp_path / "nothing.json"),
+              "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="--checkpoint"):
+        main(["trial", "single-arm", "--mesh", "re", "--count", "1", "--out", str(tmp_path / "y")])
+
+
+def test_fig5_table_and_png(tmp_path):
+    from trtm_bench.manip.fig5 import make_fig5
+    from trtm_bench.manip.trials import TrialSpec, write_tables
+
+    def rows(spec, values):
+        return [{"tier": "drag", "index": i, "sound": True,
+                 **{f"{key}_{k}": v[k] for key in ("coverage", "similarity") for k in range(len(v))}}
+                for i, v in enumerate(values)]
+
+    flat = TrialSpec("dual-arm", "ours", "flat", tiers=("drag",), count=2)
+    (tmp_path / "dual_arm/flat/gt").mkdir(parents=True)
+    write_tables(tmp_path / "dual_arm/flat/gt", rows(flat, [[0.6, 0.9, 0.96], [0.5, 0.8, 1.0]]), flat)
+    single = TrialSpec("single-arm", "ours", tiers=("drag",), count=2)
+    (tmp_path / "single_arm/ours").mkdir(parents=True)
+    write_tables(tmp_path / "single_arm/ours", rows(single, [[0.6, 0.7, 0.8, 0.9, 0.9], [0.5, 0.6, 0.7, 0.8, 0.9]]),
+                 single)
+    table = make_fig5(tmp_path, tmp_path / "fig5.png", tmp_path / "fig5.csv")
+    a = table[(table.panel == "a")].iloc[0]
+    assert a["mean"] == pytest.approx(98.0) and a["paper"] == pytest.approx(97.6)
+    b = table[(table.panel == "b")].sort_values("step")
+    assert list(b["mean"].round(3)) == [55.0, 65.0, 75.0, 85.0, 90.0]
+    assert (tmp_path / "fig5.png").stat().st_size > 10_000 and (tmp_path / "fig5.csv").exists()
