@@ -182,16 +182,15 @@ def test_ground_truth_as_prediction_scores_its_floor_on_blender_samples():
     t = square()
     gt_tu = torch.as_tensor(ds[0]["vertices"].numpy() / template_unit_m(t), dtype=torch.float32)
     unit = template_unit_m(t)
-    exact = evaluate_source(FixedModel(gt_tu[None]), _Cfg(), _release_batches(ds, SOURCES["T_blender"], "test", 1, None),
-                            unit, 1, progress=False)[0]
+    batches = lambda: _release_batches(ds, SOURCES["T_blender"], "test", 1, None)  # noqa: E731
+    exact = evaluate_source(FixedModel(gt_tu[None]), _Cfg(), batches(), unit, 1, progress=False)[0]
     assert exact["L_vtx_p"] == pytest.approx(0.0, abs=0.01) and exact["L_key_p"] == pytest.approx(0.0, abs=0.01)
     assert exact["L_vtx_f"] == 0.0 and exact["L_key_f"] == 0.0
     assert 0.0 < exact["L_sil"] < 2.5
     assert 4.0 < exact["L_cham"] < 7.0     # a 15 mm vertex grid: ~6 mm from a surface point to its nearest vertex
     assert exact["T_loss"] == pytest.approx(exact["L_key_p"] + 0.5 * exact["L_sil"] + 0.5 * exact["L_cham"])
     shift = gt_tu + torch.tensor([0.003 / unit, 0.0, 0.0])
-    moved = evaluate_source(FixedModel(shift[None]), _Cfg(), _release_batches(ds, SOURCES["T_blender"], "test", 1, None),
-                            unit, 1, progress=False)[0]
+    moved = evaluate_source(FixedModel(shift[None]), _Cfg(), batches(), unit, 1, progress=False)[0]
     assert moved["L_vtx_p"] == pytest.approx(3.0, abs=0.01)
 
 
@@ -211,7 +210,8 @@ def tiny_world(tmp_path_factory):
     save_checkpoint(root / "best.pt", model, torch.optim.Adam(model.parameters()), 0, 1.0, cfg, TrainConfig())
     release = root / "release"
     if (RELEASE / "template_square").is_dir():
-        for kind, suffixes in (("simu", ("simu_depth.png", "simu_mesh.txt")), ("real", ("real_depth.png", "real_color.png"))):
+        files = {"simu": ("simu_depth.png", "simu_mesh.txt"), "real": ("real_depth.png", "real_color.png")}
+        for kind, suffixes in files.items():
             dst = release / "template_square" / kind / "test"
             dst.mkdir(parents=True)
             for i in range(2):
@@ -274,7 +274,7 @@ def test_evaluate_writes_json_that_report_turns_into_tables(tiny_world, tmp_path
         assert real["n_samples"] == 2 and real["labelled"] == 1
         assert real["metrics"]["L_vtx_p"]["mean"] is None and "mesh" in real["metrics"]["L_vtx_p"]["missing"]
         assert real["metrics"]["L_key_p"]["n"] == 1 and real["metrics"]["L_sil"]["n"] == 2
-        unlabelled = [s for s in real["samples"] if s["id"].endswith("000001")][0]
+        unlabelled = next(s for s in real["samples"] if s["id"].endswith("000001"))
         assert unlabelled["L_key_p"] is None and unlabelled["L_sil"] is not None
         assert res["sources"]["T_blender"]["metrics"]["L_vtx_p"]["n"] == 2
     capsys.readouterr()
@@ -285,7 +285,7 @@ def test_evaluate_writes_json_that_report_turns_into_tables(tiny_world, tmp_path
         for ext in ("md", "csv", "tex"):
             assert (out / f"{name}.{ext}").stat().st_size > 0
     t1 = (out / "table1.md").read_text()
-    rows = [r for r in t1.splitlines() if r.startswith("| L_") or r.startswith("| T_loss")]
+    rows = [r for r in t1.splitlines() if r.startswith(("| L_", "| T_loss"))]
     assert len(rows) == len(M.METRICS)
     cell = re.compile(r"^(-?\d+\.\d \[-?\d+\.\d, -?\d+\.\d\]|missing \[[a-z]\])$")
     for r in rows:
@@ -305,6 +305,43 @@ def test_evaluate_writes_json_that_report_turns_into_tables(tiny_world, tmp_path
     assert (not math.isnan(sil.ours_mean)) == has_release and not math.isnan(sil.diff_n)
 
 
+@needs_release
+def test_refinement_runs_before_the_metrics():
+    from trtm_bench.data.release import load_trtm_release
+    from trtm_bench.eval.evaluate import SOURCES, _release_batches, evaluate_source
+
+    ds = load_trtm_release(RELEASE, "template_square", kind="simu", split="test", image_size=96)
+    ds.indices = ds.indices[:1]
+    t = square()
+    unit = template_unit_m(t)
+    gt_tu = torch.as_tensor(ds[0]["vertices"].numpy() / unit, dtype=torch.float32)
+    far = FixedModel(gt_tu[None] + 1.0)
+    seen = []
+
+    def back_to_truth(pred, images):
+        seen.append(tuple(images.shape))
+        return pred - 1.0
+
+    rec = evaluate_source(far, _Cfg(), _release_batches(ds, SOURCES["T_blender"], "test", 1, None), unit, 1,
+                          progress=False, refine=back_to_truth)[0]
+    assert seen == [(1, 1, 32, 32)] and rec["L_vtx_p"] == pytest.approx(0.0, abs=0.01)
+
+
+@pytest.mark.slow
+def test_tune_by_optimising_refines_before_the_metrics(tiny_world):
+    pytest.importorskip("trtm_bench.model.tune")
+    from trtm_bench.eval.evaluate import evaluate
+
+    kw = {"synthetic": tiny_world / "set", "synthetic_split": "all", "sources": ("T_simu",), "test_rotations": 1,
+          "progress": False, "n_resamples": 200}
+    plain = evaluate(tiny_world / "best.pt", "synthetic_trained", **kw)
+    tuned = evaluate(tiny_world / "best.pt", "tune_optimising", tune_steps=3, **kw)
+    assert tuned["tune_by_optimising"] == {"steps": 3} and plain["tune_by_optimising"] is None
+    a = [s["L_cham"] for s in plain["sources"]["T_simu"]["samples"]]
+    b = [s["L_cham"] for s in tuned["sources"]["T_simu"]["samples"]]
+    assert a != b
+
+
 def test_bad_inputs_are_named(tiny_world, tmp_path):
     from trtm_bench.data.shards import DataError
     from trtm_bench.eval.evaluate import evaluate, read_labels
@@ -317,6 +354,8 @@ def test_bad_inputs_are_named(tiny_world, tmp_path):
         evaluate(bad, "x", synthetic=tiny_world / "set")
     with pytest.raises(ValueError, match="sources"):
         evaluate(tiny_world / "best.pt", "x", sources=("T_nowhere",))
+    with pytest.raises(ValueError, match="tune_steps"):
+        evaluate(tiny_world / "best.pt", "x", tune_steps=0)
     with pytest.raises(DataError, match="labels.json"):
         read_labels(tmp_path)
     (tmp_path / "r.json").write_text(json.dumps({"schema": "something else"}))

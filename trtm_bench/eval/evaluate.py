@@ -239,10 +239,13 @@ def _nan_list(x: torch.Tensor | np.ndarray) -> list[float]:
 
 def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, test_rotations: int,
                     n_batches: int | None = None, desc: str = "evaluate",
-                    coordinate_mean: bool = False, progress: bool = True) -> list[dict[str, Any]]:
+                    coordinate_mean: bool = False, progress: bool = True,
+                    refine: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None) -> list[dict[str, Any]]:
     """Returns one record per sample: its id and each metric of `metrics.METRICS` (NaN if missing).
 
-    `unit_m` scales the prediction's template units to the observed cloth's metres.
+    `unit_m` scales the prediction's template units to the observed cloth's metres; `refine(pred,
+    images)` (template units, model-input images) post-processes each prediction, e.g. the test-time
+    optimisation of Table 2's "tune by optimising".
     """
     tpl = square()
     faces = tpl.faces
@@ -250,7 +253,10 @@ def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, 
     records: list[dict[str, Any]] = []
     for b in tqdm(batches, total=n_batches, desc=desc, unit="batch", disable=not progress):
         n, size = b.depth_u8.shape[0], b.depth_u8.shape[-1]
-        pred_tu = model_predict(model, _model_input(b.depth_u8, model_cfg.image_size), test_rotations, tpl)
+        images = _model_input(b.depth_u8, model_cfg.image_size)
+        pred_tu = model_predict(model, images, test_rotations, tpl)
+        if refine is not None:
+            pred_tu = refine(pred_tu, images)
         pred_m = pred_tu.double().numpy() * unit_m
         # Eq. 7 on the prediction; scale-free, so evaluated on the template square
         pred_vis = visibility(pred_tu.double().numpy() * template_unit_m(tpl), tpl)
@@ -322,7 +328,7 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
              release_split: str = "test", batch_size: int = 8,
              sources: tuple[str, ...] | None = None, n_resamples: int = N_RESAMPLES,
              confidence: float = CONFIDENCE, seed: int = 0, coordinate_mean: bool = False,
-             progress: bool = True) -> dict[str, Any]:
+             tune_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Returns the evaluation result of one checkpoint on the Table 1 sources (schema: `RESULT_SCHEMA`).
 
     Args:
@@ -335,6 +341,8 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         image_size: side at which release images are evaluated (px); None: their native size (552 for
             the Blender samples, 720 for the real images). Our samples keep their own size.
         sources: which of `SOURCES` to evaluate (default all).
+        tune_steps: refine each prediction by this many steps of `model.tune.tune_by_optimising`
+            (pixel-wise losses against its own image; Table 2's "tune by optimising"); None: no refinement.
     """
     if variant.strip() == "":
         raise ValueError("variant: expected a non-empty name")
@@ -344,14 +352,26 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
     unknown = [s for s in names if s not in SOURCES]
     if unknown:
         raise ValueError(f"sources: unknown {unknown}; expected some of {list(SOURCES)}")
+    refine = None
+    if tune_steps is not None:
+        if tune_steps < 1:
+            raise ValueError(f"tune_steps must be >= 1 or None, got {tune_steps}")
+        from trtm_bench.model.tune import TuneConfig, tune_by_optimising
+
+        tune_cfg = TuneConfig(steps=int(tune_steps), seed=seed)
+
+        def refine(pred: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
+            return tune_by_optimising(pred, images, square(), tune_cfg)[0]
     torch.manual_seed(seed)
     label_sets = read_labels(labels) if labels is not None else {}
     model, model_cfg, record = load_model(checkpoint)
     result: dict[str, Any] = {
         "schema": RESULT_SCHEMA, "version": RESULT_VERSION, "variant": variant, "checkpoint": record,
         "test_rotations": int(test_rotations),
+        "tune_by_optimising": None if tune_steps is None else {"steps": int(tune_steps)},
         "settings": {"synthetic_split": synthetic_split, "release_split": release_split,
-                     "image_size": None if image_size is None else int(image_size), "coordinate_mean": bool(coordinate_mean),
+                     "image_size": None if image_size is None else int(image_size),
+                     "coordinate_mean": bool(coordinate_mean),
                      "chamfer": "sqrt of Eq. 12", "t_loss_weights": dict(M.T_LOSS_WEIGHTS),
                      "symmetry": "best of the square template's 4 quarter-turn re-indexings",
                      "bootstrap": {"n_resamples": int(n_resamples), "confidence": float(confidence),
@@ -363,13 +383,13 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         result["sources"][name] = _evaluate_one(
             src, model, model_cfg, synthetic, release, labels, label_sets, test_rotations, image_size,
             synthetic_split if src.origin == "synthetic" else release_split, batch_size,
-            n_resamples, confidence, seed, coordinate_mean, progress)
+            n_resamples, confidence, seed, coordinate_mean, progress, refine)
     return result
 
 
-def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, label_sets, test_rotations,
-                  image_size, split,
-                  batch_size, n_resamples, confidence, seed, coordinate_mean, progress) -> dict[str, Any]:
+def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, label_sets, test_rotations, image_size,
+                  split, batch_size, n_resamples, confidence, seed, coordinate_mean, progress,
+                  refine) -> dict[str, Any]:
     missing: dict[str, str] = {}
     label_map: dict[int, KeypointLabel] | None = None
     if src.origin == "synthetic":
@@ -408,7 +428,8 @@ def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, lab
         return _unavailable(f"{origin}: no samples")
     n_batches = math.ceil(len(ds) / batch_size)
     records = evaluate_source(model, model_cfg, make(), unit, test_rotations, n_batches,
-                              desc=f"evaluate {src.name}", coordinate_mean=coordinate_mean, progress=progress)
+                              desc=f"evaluate {src.name}", coordinate_mean=coordinate_mean, progress=progress,
+                              refine=refine)
     if src.kind == "real" and label_map is not None:
         missing["L_key_f"] = missing["L_key_p"] = "no labelled image has a value"
         missing["T_loss"] = "needs L_key_p"
