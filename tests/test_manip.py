@@ -12,8 +12,18 @@ import torch
 from trtm_bench.cloth.templates import square
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.cli import main
-from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_vertices
-from trtm_bench.manip.querying import QueryingError, build_querying, load_querying, query_pair, save_querying
+from trtm_bench.manip.metrics import (
+    cloth_coverage,
+    silhouette_similarity,
+    target_vertices,
+)
+from trtm_bench.manip.querying import (
+    QueryingError,
+    build_querying,
+    load_querying,
+    query_pair,
+    save_querying,
+)
 from trtm_bench.manip.trials import bootstrap_ci
 
 SUBSET = list(G.CORNERS) + [10, 14]  # 15 pairs: corners, and one pair of opposite edge midpoints
@@ -131,7 +141,8 @@ def test_bootstrap_interval():
 def _check_run(out, n_actions: int, dual: bool) -> list[dict]:
     from trtm_bench.log.read import read_mcap, read_rrd
 
-    rows = list(csv.DictReader(open(out / "trials.csv")))
+    with open(out / "trials.csv") as fh:
+        rows = list(csv.DictReader(fh))
     assert len(rows) == 2
     for r in rows:
         assert r["sound"] == "True"

@@ -95,10 +95,10 @@ def _report(out: str, summary: dict) -> None:
 
 
 def cmd_dual_arm(args: argparse.Namespace) -> int:
-    from trtm_bench.cloth.templates import get_template
-    from trtm_bench.manip.policies import QueryingPolicy, RandomPairPolicy
     from dataclasses import asdict
 
+    from trtm_bench.cloth.templates import get_template
+    from trtm_bench.manip.policies import QueryingPolicy, RandomPairPolicy
     from trtm_bench.manip.querying import fling_ranges, load_querying
     from trtm_bench.manip.trials import run_trials
 

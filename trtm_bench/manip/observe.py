@@ -14,7 +14,11 @@ import torch
 
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.render.depth import depth_image, render_heights
-from trtm_bench.render.registration import Registration, register, template_units_to_metres
+from trtm_bench.render.registration import (
+    Registration,
+    register,
+    template_units_to_metres,
+)
 from trtm_bench.render.sensor import SensorNoise, make_sensor
 from trtm_bench.render.visibility import visibility
 
@@ -94,7 +98,7 @@ class ReconstructionSource:
         self.sensor = make_sensor(noise) if noise else None
 
     @classmethod
-    def from_checkpoint(cls, path: str, template: ClothTemplate, **kwargs) -> "ReconstructionSource":
+    def from_checkpoint(cls, path: str, template: ClothTemplate, **kwargs) -> ReconstructionSource:
         """A source whose model is loaded from a training checkpoint (`model.train.load_checkpoint`)."""
         from trtm_bench.model.gnn import GNNConfig, TemplateGNN
         from trtm_bench.model.train import load_checkpoint

@@ -124,7 +124,7 @@ class DragPolicy:
         self.rest_xy = G.group_positions(template.vertices_rest, self.members)[:, :2]
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
-        pos, vis, counts = _groups(view, self.members)
+        pos, vis, _ = _groups(view, self.members)
         out = []
         for b in range(len(pos)):
             targets = fit_canonical(self.rest_xy, pos[b, :, :2], vis[b].astype(float))

@@ -139,7 +139,7 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
     """
     sim = sim or ClothSimulator(template)
     members = G.group_members(template)
-    chosen = list(range(len(members))) if group_subset is None else sorted(set(int(g) for g in group_subset))
+    chosen = list(range(len(members))) if group_subset is None else sorted({int(g) for g in group_subset})
     pairs = np.array(list(combinations(chosen, 2)), dtype=np.int64)
     end, sound = simulate_pairs(sim, pairs, members, ranges)
     out: dict[str, Any] = {

@@ -18,10 +18,11 @@ import io
 import json
 import logging
 import math
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -32,7 +33,12 @@ from trtm_bench.cloth.templates import ClothTemplate, get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.io import atomic_write_json, atomic_write_text
-from trtm_bench.manip.metrics import TARGETS, cloth_coverage, silhouette_similarity, target_masks
+from trtm_bench.manip.metrics import (
+    TARGETS,
+    cloth_coverage,
+    silhouette_similarity,
+    target_masks,
+)
 from trtm_bench.manip.observe import View
 from trtm_bench.manip.querying import flip_programmes
 

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
+from torch import nn
 from tqdm import tqdm
 
 from trtm_bench.cloth import actions
@@ -110,7 +110,7 @@ class ParticleDynamics(nn.Module):
         self.out = nn.Sequential(nn.Linear(w, w), nn.ReLU(), nn.Linear(w, 3))
 
     def forward(self, features: torch.Tensor, edges: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:
-        a, n, _ = features.shape
+        a = features.shape[0]
         h = self.node_in(features)
         e = self.edge_in(rel).unsqueeze(0).expand(a, -1, -1)
         s, r = edges[:, 0], edges[:, 1]
@@ -155,7 +155,7 @@ class VCDPlanner:
             pts = point_cloud(view, b, self.cfg.voxel_m)
             if len(pts) < 2:
                 c = np.asarray(view.registration.centre).reshape(-1, 2)[b]
-                out.append(Choice(np.stack([c, c]), None, info={"points": int(len(pts))}))
+                out.append(Choice(np.stack([c, c]), None, info={"points": len(pts)}))
                 continue
             picks = pts[rng.integers(len(pts), size=self.n_samples), :2]
             ang = rng.uniform(0, 2 * np.pi, self.n_samples)
@@ -171,7 +171,7 @@ class VCDPlanner:
             scores = np.concatenate(scores)
             k = int(np.argmax(scores))
             out.append(Choice(np.stack([picks[k], places[k]]), None,
-                              info={"points": int(len(pts)), "predicted_cells": int(scores[k]),
+                              info={"points": len(pts), "predicted_cells": int(scores[k]),
                                     "current_cells": int(covered_cells(pts[None, :, :2], self.cfg.cover_cell_m)[0])}))
         return out
 
