@@ -35,7 +35,7 @@ def main() -> None:
                       labels=labels, test_rotations=8 if variant.get("test_aug", True) else 1,
                       image_size=ev.get("image_size"), synthetic_split=ev.get("synthetic_split", "test"),
                       release_split=ev.get("release_split", "test"), batch_size=int(ev.get("batch", 8)),
-                      seed=int(base.get("seed", 0)), tune_steps=variant.get("tune_steps"))
+                      seed=int(base.get("seed", 0)), tune_steps=variant.get("tune_steps"), limit=ev.get("limit"))
     atomic_write_json(args.out or f"data/eval/{args.variant}.json", result)
 
 

@@ -258,7 +258,8 @@ def test_evaluate_writes_json_that_report_turns_into_tables(tiny_world, tmp_path
     results = tmp_path / "results"
     assert _cli(["evaluate", "--variant", "synthetic_trained", "--out", str(results / "a.json")] + common) == 0
     assert _cli(["evaluate", "--variant", "no_test_aug", "--no-test-aug", "--sources", "T_simu,T_real",
-                 "--out", str(results / "b.json")] + common) == 0
+                 "--limit", "3", "--out", str(results / "b.json")] + common) == 0
+    assert json.loads((results / "b.json").read_text())["sources"]["T_simu"]["n_samples"] == 3
     res = json.loads((results / "a.json").read_text())
     assert res["schema"] == "trtm-bench/evaluation" and res["variant"] == "synthetic_trained"
     assert res["test_rotations"] == 8 and len(res["checkpoint"]["sha256"]) == 64
@@ -344,7 +345,7 @@ def test_tune_by_optimising_refines_before_the_metrics(tiny_world):
 
 def test_bad_inputs_are_named(tiny_world, tmp_path):
     from trtm_bench.data.shards import DataError
-    from trtm_bench.eval.evaluate import evaluate, read_labels
+    from trtm_bench.eval.evaluate import evaluate, load_label_sets
     from trtm_bench.model.train import CheckpointError
     from trtm_bench.report.tables import ResultError, load_result
 
@@ -357,7 +358,7 @@ def test_bad_inputs_are_named(tiny_world, tmp_path):
     with pytest.raises(ValueError, match="tune_steps"):
         evaluate(tiny_world / "best.pt", "x", tune_steps=0)
     with pytest.raises(DataError, match="labels.json"):
-        read_labels(tmp_path)
+        load_label_sets(tmp_path)
     (tmp_path / "r.json").write_text(json.dumps({"schema": "something else"}))
     with pytest.raises(ResultError, match="r.json: field 'schema'"):
         load_result(tmp_path / "r.json")

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from trtm_bench.cloth.templates import ClothTemplate, get_template, square
@@ -85,7 +85,7 @@ class KeypointLabel:
     visible: np.ndarray
 
 
-def read_labels(root: str | Path) -> dict[str, dict[int, KeypointLabel]]:
+def load_label_sets(root: str | Path) -> dict[str, dict[int, KeypointLabel]]:
     """Returns imported keypoint labels (`data.labels.load_labels`) by cloth and sample index.
 
     `root` is one imported folder (holding `labels.json`) or a folder of them (`*/labels.json`);
@@ -233,10 +233,6 @@ def _model_input(depth_u8: np.ndarray, image_size: int) -> torch.Tensor:
     return img
 
 
-def _nan_list(x: torch.Tensor | np.ndarray) -> list[float]:
-    return [float(v) for v in np.asarray(x, dtype=np.float64)]
-
-
 def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, test_rotations: int,
                     n_batches: int | None = None, desc: str = "evaluate",
                     coordinate_mean: bool = False, progress: bool = True,
@@ -268,8 +264,8 @@ def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, 
         if b.keypoints_m is not None:
             km = M.keypoint_metrics(pred_m, pred_vis, b.keypoints_m, b.keypoints_visible, tpl.keypoints,
                                     symmetries, flag_mask=b.keypoints_flagged, coordinate_mean=coordinate_mean)
+            # an image without a label gets NaN for both (no positioned and no flagged keypoint)
             out["L_key_p"], out["L_key_f"] = km.position_mm.numpy(), km.flag_pct.numpy()
-            # an image without a label has no flag error either (flag mask all False gives NaN)
         sil = np.zeros((n, size, size), dtype=bool)
         pts = []
         for j in range(n):
@@ -328,7 +324,7 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
              release_split: str = "test", batch_size: int = 8,
              sources: tuple[str, ...] | None = None, n_resamples: int = N_RESAMPLES,
              confidence: float = CONFIDENCE, seed: int = 0, coordinate_mean: bool = False,
-             tune_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
+             tune_steps: int | None = None, limit: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Returns the evaluation result of one checkpoint on the Table 1 sources (schema: `RESULT_SCHEMA`).
 
     Args:
@@ -336,18 +332,21 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         variant: the name of the model variant (a Table 2 row key, e.g. "synthetic_trained").
         synthetic: a generated data folder; its `synthetic_split` split is T_simu.
         release: the TRTM release root (`<cloth>/{simu,real}/<release_split>`).
-        labels: a folder of keypoint labels of real images (`read_labels`).
+        labels: imported keypoint labels of real images (`load_label_sets`).
         test_rotations: 8 for the paper's test-time selection, 1 for none.
         image_size: side at which release images are evaluated (px); None: their native size (552 for
             the Blender samples, 720 for the real images). Our samples keep their own size.
         sources: which of `SOURCES` to evaluate (default all).
         tune_steps: refine each prediction by this many steps of `model.tune.tune_by_optimising`
             (pixel-wise losses against its own image; Table 2's "tune by optimising"); None: no refinement.
+        limit: evaluate only the first `limit` samples of each source (quick runs); None: all.
     """
     if variant.strip() == "":
         raise ValueError("variant: expected a non-empty name")
     if test_rotations < 1:
         raise ValueError(f"test_rotations must be >= 1, got {test_rotations}")
+    if limit is not None and limit < 1:
+        raise ValueError(f"limit must be >= 1 or None, got {limit}")
     names = tuple(SOURCES) if sources is None else tuple(sources)
     unknown = [s for s in names if s not in SOURCES]
     if unknown:
@@ -363,7 +362,7 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         def refine(pred: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
             return tune_by_optimising(pred, images, square(), tune_cfg)[0]
     torch.manual_seed(seed)
-    label_sets = read_labels(labels) if labels is not None else {}
+    label_sets = load_label_sets(labels) if labels is not None else {}
     model, model_cfg, record = load_model(checkpoint)
     result: dict[str, Any] = {
         "schema": RESULT_SCHEMA, "version": RESULT_VERSION, "variant": variant, "checkpoint": record,
@@ -371,7 +370,7 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         "tune_by_optimising": None if tune_steps is None else {"steps": int(tune_steps)},
         "settings": {"synthetic_split": synthetic_split, "release_split": release_split,
                      "image_size": None if image_size is None else int(image_size),
-                     "coordinate_mean": bool(coordinate_mean),
+                     "coordinate_mean": bool(coordinate_mean), "limit": None if limit is None else int(limit),
                      "chamfer": "sqrt of Eq. 12", "t_loss_weights": dict(M.T_LOSS_WEIGHTS),
                      "symmetry": "best of the square template's 4 quarter-turn re-indexings",
                      "bootstrap": {"n_resamples": int(n_resamples), "confidence": float(confidence),
@@ -383,13 +382,13 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         result["sources"][name] = _evaluate_one(
             src, model, model_cfg, synthetic, release, labels, label_sets, test_rotations, image_size,
             synthetic_split if src.origin == "synthetic" else release_split, batch_size,
-            n_resamples, confidence, seed, coordinate_mean, progress, refine)
+            n_resamples, confidence, seed, coordinate_mean, progress, refine, limit)
     return result
 
 
 def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, label_sets, test_rotations, image_size,
                   split, batch_size, n_resamples, confidence, seed, coordinate_mean, progress,
-                  refine) -> dict[str, Any]:
+                  refine, limit) -> dict[str, Any]:
     missing: dict[str, str] = {}
     label_map: dict[int, KeypointLabel] | None = None
     if src.origin == "synthetic":
@@ -398,7 +397,7 @@ def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, lab
         ds = load_dataset(synthetic, split=split)
         origin = f"{synthetic} (split {split})"
         unit = template_unit_m(square())
-        make: Callable[[], Iterator[_Batch]] = partial(_synthetic_batches, ds, batch_size)
+        make: Callable[[Any], Iterator[_Batch]] = partial(_synthetic_batches, batch_size=batch_size)
     else:
         if release is None:
             return _unavailable("no TRTM release given (--release)")
@@ -423,11 +422,13 @@ def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, lab
             if label_map is None:
                 missing["L_key_f"] = missing["L_key_p"] = reason
                 missing["T_loss"] = f"needs L_key_p: {reason}"
-        make = partial(_release_batches, ds, src, split, batch_size, label_map)
+        make = partial(_release_batches, source=src, split=split, batch_size=batch_size, labels=label_map)
     if len(ds) == 0:
         return _unavailable(f"{origin}: no samples")
+    if limit is not None and len(ds) > limit:
+        ds = Subset(ds, range(limit))
     n_batches = math.ceil(len(ds) / batch_size)
-    records = evaluate_source(model, model_cfg, make(), unit, test_rotations, n_batches,
+    records = evaluate_source(model, model_cfg, make(ds), unit, test_rotations, n_batches,
                               desc=f"evaluate {src.name}", coordinate_mean=coordinate_mean, progress=progress,
                               refine=refine)
     if src.kind == "real" and label_map is not None:
