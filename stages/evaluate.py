@@ -23,11 +23,14 @@ def main() -> None:
         params = yaml.safe_load(fh)
     try:
         base, ev = params["base"], params["evaluate"]
+        profile = params["profiles"][base["profile"]]
         variant = ev["variants"][args.variant]
         checkpoint = variant["checkpoint"]
     except (KeyError, TypeError) as exc:
-        raise SystemExit(f"{args.params}: missing field {exc} (expected base, evaluate.variants."
-                         f"{args.variant}.checkpoint)") from None
+        raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, "
+                         f"evaluate.variants.{args.variant}.checkpoint)") from None
+    # a profile may cap the samples per source (smoke runs); evaluate.limit otherwise
+    limit = profile.get("eval_limit", ev.get("limit"))
     labels = ev.get("labels")
     if labels is not None and not Path(labels).exists():
         raise SystemExit(f"{args.params}: evaluate.labels: {labels} does not exist (import labels first, or null)")
@@ -35,7 +38,7 @@ def main() -> None:
                       labels=labels, test_rotations=8 if variant.get("test_aug", True) else 1,
                       image_size=ev.get("image_size"), synthetic_split=ev.get("synthetic_split", "test"),
                       release_split=ev.get("release_split", "test"), batch_size=int(ev.get("batch", 8)),
-                      seed=int(base.get("seed", 0)), tune_steps=variant.get("tune_steps"), limit=ev.get("limit"))
+                      seed=int(base.get("seed", 0)), tune_steps=variant.get("tune_steps"), limit=limit)
     atomic_write_json(args.out or f"data/eval/{args.variant}.json", result)
 
 
