@@ -1,0 +1,201 @@
+"""The sim-to-real gap analysis: hide an effect in measured data and require finding it.
+
+The measured folders come from `trtm_bench.bench.gap.write_world`, a rig written independently
+of the analysis (it imports nothing from `trtm_bench.gap`): it builds its own modified
+ClothParams, shortens the gripper paths itself for slip, and perturbs the rendered depth itself
+for the sensor effects, then writes the documented format with json/csv/numpy. Magnitudes are
+drawn by seed from realistic ranges (`bench.gap` docstring), with 1 mm depth and keypoint noise.
+
+Tolerances on the recovered magnitude (stated here, asserted below): scale-like physical
+parameters (thickness, bending rigidity, warp/weft ratio, friction, air drag, stretch
+stiffness) within 25 % of the hidden value; gripper slip within 0.03; depth scale within 0.01
+and offset within 0.3 mm; tilt gradients within 0.002 m/m; depth-noise growth within 25 %.
+"""
+
+from __future__ import annotations
+
+import ast
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trtm_bench.bench import gap as rig
+from trtm_bench.cloth.params import ClothParams
+from trtm_bench.data.shards import DataError
+from trtm_bench.gap.fit import analyse_paired
+from trtm_bench.gap.measured import load_measured
+
+# Six single-cause cases drawn by seed from the ten hidden effects (a seeded permutation).
+N_SINGLE = 6
+SINGLE = [str(c) for c in np.random.default_rng(2024).permutation(rig.HIDDEN)[:N_SINGLE]]
+PHYSICS = ("thickness", "bending", "anisotropy", "friction", "air_drag", "stretch", "gripper_slip")
+SENSOR = ("depth_noise", "depth_calibration", "tilt")
+
+
+def truth(name: str, effect: dict[str, float]) -> tuple[float, ...]:
+    """The hidden magnitude in the analysis' parameterisation (test-side arithmetic)."""
+    p = ClothParams()
+    return {
+        "thickness": lambda: (effect["thickness"],),
+        "bending": lambda: (p.bend_rigidity_warp * effect["bend_factor"],),
+        "anisotropy": lambda: (effect["warp_weft_ratio"],),
+        "friction": lambda: (effect["friction"],),
+        "air_drag": lambda: (effect["air_drag"],),
+        "stretch": lambda: (p.stretch_stiffness * effect["stretch_factor"],),
+        "gripper_slip": lambda: (effect["slip"],),
+        "depth_noise": lambda: (effect["noise_b"],),
+        "depth_calibration": lambda: (effect["depth_scale"], effect["depth_offset_m"]),
+        "tilt": lambda: (effect["tilt_x"], effect["tilt_y"]),
+    }[name]()
+
+
+def within_tolerance(name: str, fitted: tuple[float, ...], true: tuple[float, ...]) -> bool:
+    if name in ("thickness", "bending", "anisotropy", "friction", "air_drag", "stretch", "depth_noise"):
+        return abs(math.log(fitted[0] / true[0])) <= math.log(1.25)
+    if name == "gripper_slip":
+        return abs(fitted[0] - true[0]) <= 0.03
+    if name == "depth_calibration":
+        return abs(fitted[0] - true[0]) <= 0.01 and abs(fitted[1] - true[1]) <= 0.0003
+    return all(abs(f - t) <= 0.002 for f, t in zip(fitted, true))
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    """Every seeded case analysed once: name -> (hidden effects, result). One simulation cache for all."""
+    cache: dict = {}
+    out = {}
+    plan = [(f"single_{c}", [c], 10 + k) for k, c in enumerate(SINGLE)]
+    plan.append(("null", [], 50))
+    rng = np.random.default_rng(77)
+    plan.append(("two", [str(rng.choice(PHYSICS)), str(rng.choice(SENSOR))], 60))
+    for label, names, seed in plan:
+        rng = np.random.default_rng(seed)
+        hidden = {n: rig.draw_effect(n, rng) for n in names}
+        folder = tmp_path_factory.mktemp(label)
+        rig.write_world(folder, hidden, seed=seed)
+        out[label] = (hidden, analyse_paired(load_measured(folder), cache=cache, progress=False, seed=seed))
+    return out
+
+
+@pytest.mark.parametrize("cause", SINGLE)
+def test_hidden_cause_is_named_first_with_its_magnitude(cases, cause):
+    hidden, result = cases[f"single_{cause}"]
+    assert result.named, f"{cause} hidden, nothing named"
+    assert result.named[0] == cause, f"{cause} hidden, {result.named} named"
+    fit = result.named_fit(cause)
+    true = truth(cause, hidden[cause])
+    assert within_tolerance(cause, tuple(fit.values), true), f"{cause}: fitted {fit.values}, hidden {true}"
+    assert fit.significant and fit.gain_low > 0, "the held-out gain must be significant"
+    assert result.errors["extended"]["nll_per_episode"] < result.errors["baseline"]["nll_per_episode"]
+
+
+def test_null_case_names_nothing(cases):
+    _, result = cases["null"]
+    assert result.named == []
+    assert len(result.rounds) == 1 and not any(f.significant for f in result.rounds[0])
+
+
+def test_two_hidden_effects_are_both_named(cases):
+    hidden, result = cases["two"]
+    assert set(result.named) == set(hidden), f"hidden {sorted(hidden)}, named {result.named}"
+    for name in hidden:
+        assert within_tolerance(name, tuple(result.named_fit(name).values), truth(name, hidden[name]))
+
+
+def test_false_positive_rate_at_most_five_percent(cases):
+    trials = false = 0
+    for hidden, result in cases.values():
+        for name in rig.HIDDEN:
+            if name not in hidden:
+                trials += 1
+                false += name in result.named
+    assert trials >= 60
+    assert false / trials <= 0.05, f"{false} false namings in {trials}"
+
+
+def test_rig_is_independent_of_the_analysis():
+    """The rig's module imports nothing of `trtm_bench.gap`; only the sweep runner calls the analysis."""
+    tree = ast.parse(Path(rig.__file__).read_text())
+
+    def gap_imports(node) -> list[str]:
+        found = [n.module for n in ast.walk(node) if isinstance(n, ast.ImportFrom)]
+        found += [a.name for n in ast.walk(node) if isinstance(n, ast.Import) for a in n.names]
+        return [m for m in found if m and m.startswith("trtm_bench.gap")]
+
+    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not [m for n in top for m in gap_imports(n)]
+    for fn in (n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name != "run_bench"):
+        assert not gap_imports(fn), fn.name
+
+
+# --- the format ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("world")
+    rig.write_world(folder, {}, seed=3)
+    return folder
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_importer_reads_the_documented_format(world):
+    m = load_measured(world)
+    assert m.kind == "paired" and len(m) == 16 and m.template.n_vertices == 121
+    e = m.episodes[0]
+    assert e.heights_m.shape == (64, 64) and np.isfinite(e.heights_m).any()
+    assert e.initial_vertices_m.shape == (121, 3) and e.keypoints_m.shape == (9, 3)
+    assert e.tracks_m.shape[1:] == (9, 3) and e.camera.camera_height == rig.CAMERA_HEIGHT_M
+    assert m.depth_sigma_m == rig.DEPTH_SIGMA_M and {x.split for x in m.episodes} == {"train", "test"}
+
+
+def test_encoded_png_images_decode_to_metres(tmp_path, world):
+    rig.write_world(tmp_path / "png", {}, seed=3, depth_png=True)
+    a, b = load_measured(world), load_measured(tmp_path / "png")
+    ha, hb = a.episodes[4].heights_m, b.episodes[4].heights_m
+    both = np.isfinite(ha) & np.isfinite(hb)
+    assert (np.isfinite(ha) == np.isfinite(hb)).all()
+    assert np.abs(ha[both] - hb[both]).max() <= 0.5 / 1700 + 1e-6
+
+
+@pytest.mark.parametrize("breakage, file, field", [
+    (lambda d: _edit_json(d / "measured.json", kind="both"), "measured.json", "kind"),
+    (lambda d: _edit_json(d / "measured.json", cloth={"shape": "circle"}), "measured.json", "cloth"),
+    (lambda d: _edit_json(d / "measured.json", depth={"quantity": "furlongs"}), "measured.json", "depth.quantity"),
+    (lambda d: _edit_label(d, "initial_vertices_m", [[0, 0, 0]]), "labels/hang00.json", "initial_vertices_m"),
+    (lambda d: _edit_label(d, "action", {"grippers": [{"vertices": [999], "positions_m": [[0, 0, 0]],
+                                                       "active": [True]}]}), "labels/hang00.json",
+     "action.grippers[0].vertices"),
+    (lambda d: _edit_label(d, "tracks", {"frames": [5, 3], "xyz_m": []}), "labels/hang00.json", "tracks.frames"),
+    (lambda d: np.save(d / "depth" / "hang00.npy", np.zeros((3, 4), np.float32)), "depth/hang00.npy", "shape"),
+    (lambda d: _drop_column(d, "labels"), "episodes.csv", "labels"),
+])
+def test_importer_rejects_a_malformed_folder_naming_file_and_field(tmp_path, world, breakage, file, field):
+    folder = _copy(world, tmp_path / "broken")
+    breakage(folder)
+    with pytest.raises(DataError) as err:
+        load_measured(folder)
+    assert file in str(err.value) and f"'{field}'" in str(err.value), str(err.value)
+
+
+def _edit_json(path: Path, **changes) -> None:
+    data = json.loads(path.read_text()); data.update(changes); path.write_text(json.dumps(data))
+
+
+def _edit_label(folder: Path, key, value) -> None:
+    _edit_json(folder / "labels" / "hang00.json", **{key: value})
+
+
+def _drop_column(folder: Path, column: str) -> None:
+    rows = list(csv.DictReader((folder / "episodes.csv").open()))
+    with (folder / "episodes.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, [c for c in rows[0] if c != column]); w.writeheader()
+        for r in rows:
+            r.pop(column); w.writerow(r)

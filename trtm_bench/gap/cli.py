@@ -1,0 +1,77 @@
+"""`trtm-bench gap --measured DIR --out DIR`: diagnose, extend and report the sim-to-real gap."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | None = None, seed: int = 0,
+            alpha: float = 0.05, grid_n: int = 7, n_sim: int = 24, image_px: int = 180, device: str = "cpu",
+            max_causes: int = 3, progress: bool = True) -> dict[str, Any]:
+    """Analyse a measured folder (paired or unpaired), write the extension and the report; returns gap.json."""
+    from trtm_bench.gap.extend import write_extension
+    from trtm_bench.gap.measured import load_measured
+
+    measured = load_measured(measured_dir)
+    out = Path(out)
+    source = str(measured_dir)
+    if measured.kind == "paired":
+        from trtm_bench.gap.fit import PairedAnalysis
+        from trtm_bench.gap.report import write_paired_report
+
+        analysis = PairedAnalysis(measured, grid_n=grid_n, alpha=alpha, seed=seed, causes=causes, device=device,
+                                  max_causes=max_causes, progress=progress)
+        result = analysis.run()
+        paths = write_extension(out, result.extended, result.named, result.depth_sigma_m)
+        return write_paired_report(out, analysis, result, source, paths)
+    from trtm_bench.gap.report import write_unpaired_report
+    from trtm_bench.gap.unpaired import UnpairedAnalysis
+
+    analysis = UnpairedAnalysis(measured, n_sim=n_sim, grid_n=min(grid_n, 5), image_px=image_px, alpha=alpha,
+                                seed=seed, causes=causes, device=device, progress=progress)
+    result = analysis.run()
+    paths = write_extension(out, result.extended, result.named)
+    return write_unpaired_report(out, result, source, analysis.meas, analysis.sim.observed(result.base), paths)
+
+
+def cmd_gap(args: argparse.Namespace) -> int:
+    data = run_gap(args.measured, args.out, causes=[c for c in args.causes.split(",") if c] if args.causes else None,
+                   seed=args.seed, alpha=args.alpha, grid_n=args.grid_n, n_sim=args.n_sim, image_px=args.image_px,
+                   device=args.device, max_causes=args.max_causes)
+    named = ", ".join(data["named_causes"]) or "none"
+    print(f"{args.out}/gap.md: named causes: {named}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add the `gap` verb to the trtm-bench subparsers."""
+    p = sub.add_parser("gap", help="measured vs simulated: residuals, named causes, fitted extension, gain")
+    p.add_argument("--measured", required=True, help="a measured folder (docs/measured_format.md)")
+    p.add_argument("--out", required=True, help="folder for gap.md, gap.json, figures and the extension files")
+    p.add_argument("--causes", default="", help="comma-separated candidate causes (default: all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level")
+    p.add_argument("--grid-n", type=int, default=7, help="grid values per simulated cause")
+    p.add_argument("--n-sim", type=int, default=24, help="simulated episodes per model (unpaired)")
+    p.add_argument("--image-px", type=int, default=180, help="analysis image side, px (unpaired)")
+    p.add_argument("--max-causes", type=int, default=3)
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=cmd_gap)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the verb on its own (`python -m trtm_bench.gap.cli gap ...`)."""
+    parser = argparse.ArgumentParser(prog="trtm-bench")
+    register(parser.add_subparsers(dest="verb", required=True))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
