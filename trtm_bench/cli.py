@@ -82,16 +82,39 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from trtm_bench.bench.model import CONFIGS
     from trtm_bench.model.train import TrainConfig, train
-
-    import dataclasses
 
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch, lr=args.lr, seed=args.seed,
                       augment=not args.no_train_aug, noise=None if args.no_noise else "two_scale")
     model_cfg = dataclasses.replace(CONFIGS[args.profile], attention=not args.no_attention)
     metrics = train(args.data, args.out, model_cfg, cfg, device=args.device)
     print(f"{args.out}: epoch {metrics.get('epoch')}, best val vertex L1 {metrics.get('best_val_vertex_l1'):.4f}")
+    return 0
+
+
+def cmd_ablation(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.ablation import REFERENCE, run
+    from trtm_bench.model.train import TrainConfig
+    from trtm_bench.model.tune import TuneConfig
+
+    variant = args.variant or REFERENCE
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch, lr=args.lr, seed=args.seed)
+    out = args.out or f"data/models/ablation/{variant}"
+    result = args.result or f"data/eval/{variant}.json"
+    record = run(variant, out, result, data=args.data, reference=args.reference,
+                 model_cfg=dataclasses.replace(CONFIGS[args.profile]), train_cfg=cfg, release=args.release,
+                 labels=args.labels, tune_cfg=TuneConfig(steps=args.tune_steps, seed=args.seed),
+                 tune_epochs=args.tune_epochs, eval_limit=args.limit)
+    for name, src in record["sources"].items():
+        cells = ", ".join(f"{k} {v['mean']:.2f}" for k, v in src["metrics"].items() if v["mean"] is not None)
+        print(f"{variant} {name}: {cells or src.get('missing') or 'no metric'}")
+    print(f"{result}")
     return 0
 
 
@@ -157,6 +180,28 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-attention", action="store_true", help="vanilla mean instead of learned attention (Eq. 4)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda; under torchrun each process takes cuda:LOCAL_RANK")
     tr.set_defaults(func=cmd_train)
+
+    ab = sub.add_parser("ablation", help="one Table 2 variant: prepare its model and evaluate it")
+    which = ab.add_mutually_exclusive_group()
+    for flag, key in (("--no-attention", "no_attention"), ("--no-train-aug", "no_train_aug"),
+                      ("--no-test-aug", "no_test_aug"), ("--tune-train", "tune_training"),
+                      ("--tune-opt", "tune_optimising")):
+        which.add_argument(flag, dest="variant", action="store_const", const=key)
+    ab.add_argument("--data", default="data/synthetic")
+    ab.add_argument("--reference", default="data/models/reconstruction", help="the synthetic-trained run (best.pt)")
+    ab.add_argument("--release", default=None, help="TRTM release root (real images; needed by --tune-train)")
+    ab.add_argument("--labels", default=None, help="imported keypoint labels of the real images")
+    ab.add_argument("--out", default=None, help="model folder (default data/models/ablation/VARIANT)")
+    ab.add_argument("--result", default=None, help="evaluation JSON (default data/eval/VARIANT.json)")
+    ab.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
+    ab.add_argument("--epochs", type=int, default=30)
+    ab.add_argument("--batch", type=int, default=32)
+    ab.add_argument("--lr", type=float, default=1e-4)
+    ab.add_argument("--seed", type=int, default=0)
+    ab.add_argument("--tune-steps", type=int, default=100, help="steps of tuning by optimising")
+    ab.add_argument("--tune-epochs", type=int, default=10, help="epochs of tuning by training")
+    ab.add_argument("--limit", type=int, default=None, help="evaluate at most N samples per source")
+    ab.set_defaults(func=cmd_ablation)
 
     rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")
     rec.add_argument("input")

@@ -23,7 +23,11 @@ from tqdm import tqdm
 from trtm_bench.cloth.templates import ClothTemplate, square
 from trtm_bench.model.losses import chamfer_loss, edge_length_loss, silhouette_loss
 from trtm_bench.render.depth import get_encoding
-from trtm_bench.render.registration import AUTHORS_CAMERA_HEIGHT_EDGES, CLOTH_TO_IMAGE, template_unit_m
+from trtm_bench.render.registration import (
+    AUTHORS_CAMERA_HEIGHT_EDGES,
+    CLOTH_TO_IMAGE,
+    template_unit_m,
+)
 
 
 @dataclass(frozen=True)
