@@ -199,3 +199,97 @@ def _drop_column(folder: Path, column: str) -> None:
         w = csv.DictWriter(fh, [c for c in rows[0] if c != column]); w.writeheader()
         for r in rows:
             r.pop(column); w.writerow(r)
+
+
+# --- statistics, extension, command line, unpaired ------------------------------------------
+def _blobs(rng: np.random.Generator, n: int, px: int = 64, offset: float = 0.0) -> np.ndarray:
+    """Random crumpled-looking height images: a square footprint with Gaussian bumps (test-side)."""
+    rows, cols = np.mgrid[0:px, 0:px]
+    out = np.full((n, px, px), -np.inf)
+    for i in range(n):
+        h = np.full((px, px), 0.0025)
+        for _ in range(4):
+            r, c, s, a = rng.uniform(16, 48), rng.uniform(16, 48), rng.uniform(3, 8), rng.uniform(0.005, 0.03)
+            h += a * np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * s * s))
+        lo, hi = int(rng.integers(8, 14)), int(rng.integers(50, 56))
+        out[i, lo:hi, lo:hi] = h[lo:hi, lo:hi] + offset + rng.normal(0, 0.0005, (hi - lo, hi - lo))
+    return out
+
+
+def test_statistics_bank_finds_a_depth_offset_and_not_a_null():
+    from trtm_bench.gap.statistics import STATISTICS, bank, compare
+
+    rng = np.random.default_rng(5)
+    sim = bank(_blobs(rng, 16), 0.005)
+    same = compare(bank(_blobs(rng, 16), 0.005), sim, rng, n_boot=500, n_perm=500)
+    shifted = compare(bank(_blobs(rng, 16, offset=0.004), 0.005), sim, rng, n_boot=500, n_perm=500)
+    assert sim.shape == (16, len(STATISTICS))
+    assert not any(c.significant for c in same)
+    flat = next(c for c in shifted if c.statistic == "flat_level_m")
+    assert flat.significant and flat.low < 0.004 < flat.high + 0.001
+
+
+def test_extension_files_are_read_by_the_simulator_and_back(tmp_path):
+    from trtm_bench.gap.extend import load_extension, write_extension
+    from trtm_bench.gap.forward import ModelSpec
+
+    spec = ModelSpec(ClothParams(thickness=0.0031, friction=0.25), slip=0.1, depth_scale=0.02, tilt_y=-0.01,
+                     noise_b=0.004)
+    paths = write_extension(tmp_path, spec, ["thickness", "friction"], depth_sigma_m=0.001)
+    assert ClothParams.load(paths["cloth_params"]) == spec.params
+    assert load_extension(paths["extension"]) == spec
+
+
+def test_command_writes_report_json_figures_and_extension(tmp_path, world):
+    import argparse
+
+    from trtm_bench.gap.cli import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="verb"))
+    args = parser.parse_args(["gap", "--measured", str(world), "--out", str(tmp_path / "out"),
+                              "--causes", "depth_calibration,tilt,depth_noise"])
+    assert args.func(args) == 0
+    data = json.loads((tmp_path / "out" / "gap.json").read_text())
+    assert data["named_causes"] == [] and data["kind"] == "paired"
+    for name in ("gap.md", "gap_ranking.png", "gap_residuals.png", "cloth_params.yaml", "extension.yaml"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    assert ClothParams.load(tmp_path / "out" / "cloth_params.yaml") == ClothParams()
+
+
+def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
+    """Measured images: the drop tier at other seeds, rendered and raised by a hidden 4 mm offset."""
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.templates import square
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.gap.unpaired import analyse_unpaired
+    from trtm_bench.render.depth import render_heights
+    from trtm_bench.render.registration import register
+
+    t = square(0.30, 11, "square_0.3m_11")
+    verts = simulate_tier(ClothSimulator(t), "drop", list(range(900, 908))).vertices
+    h = render_heights(verts, t.faces, register(verts, t, 64))
+    lines = ["episode_id,depth,labels,split,tier"]
+    for i, img in enumerate(h):
+        (tmp_path / "depth").mkdir(exist_ok=True)
+        np.save(tmp_path / "depth" / f"m{i}.npy", np.where(np.isfinite(img), img + 0.004, np.nan).astype(np.float32))
+        lines.append(f"m{i},depth/m{i}.npy,,,")
+    (tmp_path / "episodes.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "measured.json").write_text(json.dumps({
+        "format": "trtm-bench-measured", "version": 1, "kind": "unpaired",
+        "cloth": {"shape": "square", "side_m": 0.30, "resolution": 11}, "depth": {"quantity": "height_m"},
+        "tier": "drop"}))
+    result = analyse_unpaired(load_measured(tmp_path), n_sim=8, image_px=64, causes=["depth_calibration"],
+                              progress=False, n_boot=500)
+    flat = next(c for c in result.comparisons if c.statistic == "flat_level_m")
+    assert abs(flat.difference - 0.004) < 0.0015
+    assert result.fits[0].name == "depth_calibration" and result.fits[0].values[1] > 0.002
+
+
+@pytest.mark.slow
+def test_sweep_confusion_matrix_and_false_positive_rate():
+    """More seeds and magnitudes: every cause three times, two-effect and null cases (the benchmark)."""
+    report = rig.run_bench(seeds=3, pairs=4, nulls=4)
+    print(rig.format_table(report))
+    assert report["false_positive_rate"] <= 0.05
+    assert report["first_correct"] >= 0.9

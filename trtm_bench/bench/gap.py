@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import logging
 import math
 import time
@@ -150,9 +149,8 @@ def _params_for(effect: dict[str, float]) -> ClothParams:
 def _simulate(template, eps: list[dict], params: ClothParams, slip: float) -> tuple[np.ndarray, list[np.ndarray]]:
     """End states `[N, V, 3]` and keypoint tracks (every TRACK_EVERY frames) of the protocol."""
     sim = ClothSimulator(template, params, StepParams(), settle_dist=0.0)
-    final, tracks = [], []
     kp = template.keypoints
-    # one batch per distinct episode length, stepping in track-sized chunks
+    # one batch for all episodes, stepping in track-sized chunks; each episode stops at its own end
     for e in eps:
         path = e["path"]
         if slip:

@@ -28,8 +28,8 @@ Identifiability, and what each cause predicts that the others do not:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

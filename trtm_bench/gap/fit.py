@@ -42,8 +42,15 @@ import numpy as np
 from tqdm import tqdm
 
 from trtm_bench.gap.causes import Cause, current_values, make_causes
-from trtm_bench.gap.forward import (EpisodeSimulator, ModelSpec, Observed, Prediction, Scorer, fit_noise_levels,
-                                    inlier_weight)
+from trtm_bench.gap.forward import (
+    EpisodeSimulator,
+    ModelSpec,
+    Observed,
+    Prediction,
+    Scorer,
+    fit_noise_levels,
+    inlier_weight,
+)
 from trtm_bench.gap.measured import MeasuredSet
 
 log = logging.getLogger(__name__)
@@ -184,6 +191,7 @@ class PairedAnalysis:
         self.refine_steps = int(refine_steps)
         self.regrid_n = int(regrid_n)
         self.irls_steps = 6
+        self.shrink_steps = 2
         self.train, self.test = split_episodes(measured, seed)
         self.sim = EpisodeSimulator(measured.template, measured.episodes, measured.frame_dt, device, cache)
         self.sim_test = self.sim.subset(self.test)
@@ -292,7 +300,10 @@ class PairedAnalysis:
         to_v = (lambda u: float(math.exp(u))) if par.log else float
         edge_lo, edge_hi = (math.log(par.low), math.log(par.high)) if par.log else (par.low, par.high)
         train_gain = None
-        for _ in range(self.refine_steps):
+        moves = 0
+        shrinks = 0
+        while moves < self.refine_steps and shrinks <= self.shrink_steps:
+            moves += 1
             local_u = np.unique(np.clip(u_hat + step * np.array([-1.0, 0.0, 1.0]), edge_lo, edge_hi))
             if len(local_u) < 2:
                 break
@@ -306,10 +317,13 @@ class PairedAnalysis:
             at_edge = (u_hat <= local_u[0] + 1e-9 and local_u[0] > edge_lo) or (
                 u_hat >= local_u[-1] - 1e-9 and local_u[-1] < edge_hi)
             if not at_edge:
-                break
+                # inside the window: narrow it (responses to contact parameters can be sharp)
+                step /= 3.0
+                shrinks += 1
+                moves = 0
         return u_hat, lo, hi, train_gain
 
-    def _polish(self, current: ModelSpec, named: list[str], fits: dict[str, "CauseFit"]) -> ModelSpec:
+    def _polish(self, current: ModelSpec, named: list[str], fits: dict[str, CauseFit]) -> ModelSpec:
         """Refit each earlier named simulated cause on top of the others (one backfitting sweep)."""
         for name in named[:-1]:
             cause = self.library[name]

@@ -70,7 +70,7 @@ class ModelSpec:
     tilt_y: float = 0.0
     noise_b: float = 0.0
 
-    def replace(self, **changes) -> "ModelSpec":
+    def replace(self, **changes) -> ModelSpec:
         return dataclasses.replace(self, **changes)
 
     @property
@@ -138,7 +138,7 @@ class EpisodeSimulator:
             h.update(b"|" if e.track_frames is None else e.track_frames.tobytes())
         self._episodes_key = h.hexdigest()
 
-    def subset(self, index: np.ndarray) -> "EpisodeSimulator":
+    def subset(self, index: np.ndarray) -> EpisodeSimulator:
         """A simulator of some of the episodes, sharing the cache."""
         return EpisodeSimulator(self.template, [self.episodes[i] for i in index], self.step.frame_dt,
                                 self.device, self.cache)
@@ -198,7 +198,7 @@ class Observed:
     has_image: np.ndarray
 
     @staticmethod
-    def of(measured: MeasuredSet, index: np.ndarray | None = None) -> "Observed":
+    def of(measured: MeasuredSet, index: np.ndarray | None = None) -> Observed:
         eps = measured.episodes if index is None else [measured.episodes[i] for i in index]
         px = max((e.heights_m.shape[0] for e in eps if e.heights_m is not None), default=1)
         n_kp = len(measured.template.keypoints)

@@ -70,11 +70,21 @@ from typing import Any
 
 import numpy as np
 
-from trtm_bench.cloth.templates import TEMPLATES, ClothTemplate, get_template, rectangle, square
+from trtm_bench.cloth.templates import (
+    TEMPLATES,
+    ClothTemplate,
+    get_template,
+    rectangle,
+    square,
+)
 from trtm_bench.cloth.trajectory import FRAME_DT, GripperTrajectory
 from trtm_bench.data.shards import DataError
 from trtm_bench.render.depth import DepthEncoding, get_encoding
-from trtm_bench.render.registration import AUTHORS_CAMERA_HEIGHT_EDGES, CLOTH_TO_IMAGE, Registration
+from trtm_bench.render.registration import (
+    AUTHORS_CAMERA_HEIGHT_EDGES,
+    CLOTH_TO_IMAGE,
+    Registration,
+)
 
 FORMAT = "trtm-bench-measured"
 VERSION = 1

@@ -10,7 +10,6 @@ import numpy as np
 
 from trtm_bench.gap.causes import make_causes
 from trtm_bench.gap.fit import GapResult, PairedAnalysis
-from trtm_bench.gap.forward import sensor_heights
 from trtm_bench.gap.statistics import STATISTICS
 from trtm_bench.gap.unpaired import UnpairedResult
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text

@@ -27,7 +27,7 @@ from trtm_bench.cloth.tiers import simulate_tier
 from trtm_bench.gap.causes import Cause, make_causes
 from trtm_bench.gap.forward import ModelSpec
 from trtm_bench.gap.measured import MeasuredSet
-from trtm_bench.gap.statistics import STATISTICS, Comparison, bank, compare, distance, downsample
+from trtm_bench.gap.statistics import Comparison, bank, compare, distance, downsample
 from trtm_bench.render.depth import render_heights
 from trtm_bench.render.registration import register
 
@@ -98,7 +98,18 @@ class DistributionSimulator:
         key = spec.physics_key
         if key not in self.cache:
             sim = ClothSimulator(self.template, spec.params, device=self.device)
-            verts = np.concatenate([simulate_tier(sim, tier, seeds).vertices for tier, seeds in self.plan])
+            parts = []
+            for tier, seeds in self.plan:
+                try:
+                    parts.append(simulate_tier(sim, tier, seeds).vertices)
+                except RuntimeError:
+                    # a model far from the baseline can break some draws (crossings); keep the sound ones
+                    for s in seeds:
+                        try:
+                            parts.append(simulate_tier(sim, tier, [s]).vertices)
+                        except RuntimeError as exc:
+                            log.warning("%s: dropped from the simulated set (%s)", s, exc)
+            verts = np.concatenate(parts)
             reg = register(verts, self.template, self.image_px)
             self.cache[key] = (render_heights(verts, self.template.faces, reg), reg)
         return self.cache[key][0]
