@@ -96,21 +96,22 @@ def draw(table: pd.DataFrame):
 
     fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [1.3, 1]})
     a = table[(table.panel == "a") & (table.tier == "all")]
-    methods = [m for m in DUAL_METHODS if m in set(a.method)]
-    width = 0.8 / max(len(methods), 1)
+    width = 0.8 / max(len(DUAL_METHODS), 1)
     for t, target in enumerate(TARGET_COLOURS):
-        for k, method in enumerate(methods):
-            row = a[(a.target == target) & (a.method == method)]
-            x = t + (k - (len(methods) - 1) / 2) * width
-            if len(row):
-                r = row.iloc[0]
-                err = np.array([[r["mean"] - r["ci_low"]], [r["ci_high"] - r["mean"]]])
-                ax_a.bar(x, r["mean"], width * 0.9, color=TARGET_COLOURS[target], alpha=1.0 - 0.22 * k,
-                         yerr=np.nan_to_num(err), capsize=3, edgecolor="k", linewidth=0.5)
-                ax_a.text(x, 2, DUAL_METHODS[method], rotation=90, ha="center", va="bottom", fontsize=7)
+        present = [m for m in DUAL_METHODS if len(a[(a.target == target) & (a.method == m)])]
+        for k, method in enumerate(present):
+            r = a[(a.target == target) & (a.method == method)].iloc[0]
+            x = t + (k - (len(present) - 1) / 2) * width
+            err = np.array([[r["mean"] - r["ci_low"]], [r["ci_high"] - r["mean"]]])
+            ax_a.bar(x, r["mean"], width * 0.9, color=TARGET_COLOURS[target], alpha=1.0 - 0.22 * k,
+                     yerr=np.nan_to_num(err), capsize=3, edgecolor="k", linewidth=0.5)
+            ax_a.text(x, 2, f"{DUAL_METHODS[method]} (n={int(r['n'])})", rotation=90, ha="center", va="bottom",
+                      fontsize=7)
             paper = PAPER.get(("a", target, method))
             if paper:
-                ax_a.plot(x, paper[0], marker="D", mfc="none", mec="k", ms=7, ls="none")
+                ax_a.plot(x, paper[0], marker="D", mfc="none", mec="k", ms=7, ls="none",
+                          label="paper's value" if t == k == 0 else None)
+    ax_a.legend(fontsize=8, loc="upper right")
     ax_a.set_xticks(range(len(TARGET_COLOURS)))
     ax_a.set_xticklabels(["flat\n(coverage, 2 flips)", "triangle\n(similarity, 1 flip)",
                           "rectangle\n(similarity, 1 flip)"])
