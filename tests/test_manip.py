@@ -257,3 +257,14 @@ def test_fig5_table_and_png(tmp_path):
     b = table[(table.panel == "b")].sort_values("step")
     assert list(b["mean"].round(3)) == [55.0, 65.0, 75.0, 85.0, 90.0]
     assert (tmp_path / "fig5.png").stat().st_size > 10_000 and (tmp_path / "fig5.csv").exists()
+
+
+def test_summary_keeps_broken_trials_at_their_last_sound_state():
+    from trtm_bench.manip.trials import TrialSpec, summarise
+
+    rows = [{"tier": "drag", "sound": False, "coverage_0": 0.5, "coverage_1": 0.7, "coverage_2": None},
+            {"tier": "drag", "sound": True, "coverage_0": 0.6, "coverage_1": 0.8, "coverage_2": 0.9}]
+    entry = summarise(rows, TrialSpec("dual-arm", "ours", tiers=("drag",), count=2))["tiers"]["all"]
+    assert entry["n_broken"] == 1
+    assert entry["coverage_2"]["mean"] == pytest.approx(0.9)
+    assert entry["coverage_last_sound"]["mean"] == pytest.approx(0.8)

@@ -109,7 +109,12 @@ def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: f
 
 
 def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
-    """Per tier and over all tiers: trials, broken trials, mean and 95 % interval of each metric."""
+    """Per tier and over all tiers: trials, broken trials, mean and 95 % interval of each metric.
+
+    A trial whose simulation broke has no metrics from that action on and is left out of the step
+    metrics; `<metric>_last_sound` keeps every trial, scored at its last sound state (a broken
+    action counts as one that did nothing), so the two bracket what a sturdier simulator would give.
+    """
     keys = [f"coverage_{k}" for k in range(spec.n_actions + 1)]
     if spec.kind == "dual-arm":
         keys += [f"similarity_{k}" for k in range(spec.n_actions + 1)]
@@ -118,8 +123,12 @@ def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
     for tier in list(spec.tiers) + ["all"]:
         sel = [r for r in rows if tier == "all" or r["tier"] == tier]
         entry: dict[str, Any] = {"n": len(sel), "n_broken": sum(1 for r in sel if not r["sound"])}
-        for key in keys:
-            vals = np.array([r.get(key, float("nan")) for r in sel], dtype=np.float64)
+        last = f"{spec.metric}_last_sound"
+        columns = {key: [r.get(key, float("nan")) for r in sel] for key in keys}
+        columns[last] = [next((v for v in reversed([r.get(f"{spec.metric}_{k}") for k in range(spec.n_actions + 1)])
+                               if v is not None and np.isfinite(v)), float("nan")) for r in sel]
+        for key, column in columns.items():
+            vals = np.array([float("nan") if v is None else v for v in column], dtype=np.float64)
             lo, hi = bootstrap_ci(vals, seed=spec.seed)
             finite = vals[np.isfinite(vals)]
             entry[key] = {"mean": float(finite.mean()) if len(finite) else float("nan"), "ci_low": lo, "ci_high": hi}
