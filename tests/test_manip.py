@@ -19,10 +19,8 @@ from trtm_bench.manip.metrics import (
 )
 from trtm_bench.manip.querying import (
     QueryingError,
-    build_querying,
     load_querying,
     query_pair,
-    save_querying,
 )
 from trtm_bench.manip.trials import bootstrap_ci
 
@@ -35,10 +33,10 @@ def template():
 
 
 @pytest.fixture(scope="module")
-def querying(tmp_path_factory, template):
+def querying(tmp_path_factory):
     """A tiny querying list (pairs among 6 groups), simulated once and cached as JSON."""
     path = tmp_path_factory.mktemp("manip") / "querying.json"
-    save_querying(path, build_querying(template, group_subset=SUBSET))
+    assert main(["trial", "querying", "--groups", ",".join(map(str, SUBSET)), "--out", str(path)]) == 0
     return path
 
 
