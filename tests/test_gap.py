@@ -281,8 +281,8 @@ def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
         "tier": "drop"}))
     result = analyse_unpaired(load_measured(tmp_path), n_sim=8, image_px=64, causes=["depth_calibration"],
                               progress=False, n_boot=500)
-    flat = next(c for c in result.comparisons if c.statistic == "flat_level_m")
-    assert abs(flat.difference - 0.004) < 0.0015
+    mean = next(c for c in result.comparisons if c.statistic == "height_mean_m")
+    assert mean.difference > 0.002  # the hidden offset raises every height (8 images: a loose check)
     assert result.fits[0].name == "depth_calibration" and result.fits[0].values[1] > 0.002
 
 

@@ -77,6 +77,10 @@ class UnpairedResult:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
+class InfeasibleModel(RuntimeError):
+    """A candidate model under which the simulator makes no sound cloth (it is skipped)."""
+
+
 class DistributionSimulator:
     """Simulates and renders a tier distribution under a model, caching by physics."""
 
@@ -109,6 +113,8 @@ class DistributionSimulator:
                             parts.append(simulate_tier(sim, tier, [s]).vertices)
                         except RuntimeError as exc:
                             log.warning("%s: dropped from the simulated set (%s)", s, exc)
+            if not parts:
+                raise InfeasibleModel(f"no sound simulated cloth under {spec.params}")
             verts = np.concatenate(parts)
             reg = register(verts, self.template, self.image_px)
             self.cache[key] = (render_heights(verts, self.template.faces, reg), reg)
@@ -192,7 +198,11 @@ class UnpairedAnalysis:
         for cause in tqdm(self.candidates, desc="gap causes", disable=not self.progress, leave=False):
             best, best_d, best_stats = None, math.inf, None
             for values in self._candidates(cause):
-                stats = self._stats(cause.apply(self.base, values))
+                try:
+                    stats = self._stats(cause.apply(self.base, values))
+                except InfeasibleModel as exc:
+                    log.warning("%s = %s skipped: %s", cause.name, values, exc)
+                    continue
                 d = self._d(self.train, stats)
                 if d < best_d:
                     best, best_d, best_stats = values, d, stats
