@@ -52,3 +52,151 @@ stages:
           cache: false
           x: epoch
           y: val_vertex_l1
+  import_real:
+    # keypoint labels of the release's real images: person-checked files where they exist,
+    # otherwise proposals from the cloth's coloured markers (params import_real.release)
+    cmd: python stages/import_real.py
+    deps:
+      - stages/import_real.py
+      - trtm_bench/data/labels.py
+      - trtm_bench/data/markers.py
+    params:
+      - import_real
+    outs:
+      - data/real
+    metrics:
+      - reports/import_real.json:
+          cache: false
+  evaluate:
+    # Table 1: the synthetic-trained model on our test split, the Blender samples and the real images
+    foreach: ${evaluate.variants}
+    do:
+      cmd: python stages/evaluate.py --variant ${key}
+      deps:
+        - stages/evaluate.py
+        - trtm_bench/eval
+        - trtm_bench/model
+        - ${item.checkpoint}
+        - data/synthetic/drag
+        - data/synthetic/fold
+        - data/synthetic/drop
+        - data/real
+      params:
+        - base
+        - profiles
+        - evaluate
+      outs:
+        - data/eval/${key}.json
+  ablation:
+    # Table 2: each variant prepared (retrained, fine-tuned, or the reference) and evaluated
+    foreach: [no_attention, no_train_aug, no_test_aug, tune_training, tune_optimising]
+    do:
+      cmd: python stages/ablation.py ${item}
+      deps:
+        - stages/ablation.py
+        - trtm_bench/model
+        - trtm_bench/eval
+        - data/models/reconstruction
+        - data/synthetic/drag
+        - data/synthetic/fold
+        - data/synthetic/drop
+        - data/real
+      params:
+        - base
+        - profiles
+        - train
+        - evaluate
+        - ablation
+      outs:
+        - data/models/ablation/${item}:
+            persist: true
+        - data/eval/${item}.json
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - trtm_bench/report/tables.py
+      - data/eval/synthetic_trained.json
+      - data/eval/no_attention.json
+      - data/eval/no_train_aug.json
+      - data/eval/no_test_aug.json
+      - data/eval/tune_training.json
+      - data/eval/tune_optimising.json
+    params:
+      - base
+      - report
+    outs:
+      - reports/table1.md:
+          cache: false
+      - reports/table1.csv:
+          cache: false
+      - reports/table1.tex:
+          cache: false
+      - reports/table2.md:
+          cache: false
+      - reports/table2.csv:
+          cache: false
+      - reports/table2.tex:
+          cache: false
+  robot_check:
+    # the trials' gripper programmes through the dual-arm model: reach, joint limits, collisions
+    cmd: trtm-bench robot check --trials ${robot.check_trials} --seed ${robot.seed} --json reports/robot_check.json --summary reports/robot_check_summary.json
+    deps:
+      - trtm_bench/robot
+      - trtm_bench/cloth/actions.py
+    params:
+      - robot
+    outs:
+      - reports/robot_check.json:
+          cache: false
+    metrics:
+      - reports/robot_check_summary.json:
+          cache: false
+  querying:
+    # per target, the dual-arm flip of the canonical cloth through every pair of groups, ranked
+    cmd: python stages/querying.py
+    deps:
+      - stages/querying.py
+      - trtm_bench/manip/querying.py
+      - trtm_bench/manip/groups.py
+      - trtm_bench/manip/metrics.py
+      - trtm_bench/cloth
+    params:
+      - base
+      - manip
+    outs:
+      - data/manip/querying.json
+  trials:
+    # dual-arm (Simu-GT, Simu-RE, value network, random) and single-arm (ours, VCD-style) trials,
+    # each an episode in data/trials (.mcap + .rrd)
+    cmd: python stages/trials.py
+    deps:
+      - stages/trials.py
+      - trtm_bench/manip
+      - trtm_bench/cloth
+      - trtm_bench/render
+      - trtm_bench/log
+      - data/manip/querying.json
+      - data/models/reconstruction
+    params:
+      - base
+      - manip
+    outs:
+      - data/trials:
+          persist: true
+      - data/manip/baselines:
+          persist: true
+  fig5:
+    cmd: python stages/fig5.py
+    deps:
+      - stages/fig5.py
+      - trtm_bench/manip/fig5.py
+      - data/trials
+    metrics:
+      - reports/manip_metrics.json:
+          cache: false
+    plots:
+      - reports/fig5.png:
+          cache: false
+      - reports/fig5.csv:
+          cache: false

@@ -4,9 +4,14 @@ base:
   seed: 0
 
 profiles:
-  smoke: {count: 12, shard_size: 12, batch: 12, model: tiny, epochs: 2, train_batch: 8}
-  cpu: {count: 2000, shard_size: 250, batch: 32, model: cpu, epochs: 30, train_batch: 32}
-  paper: {count: 40000, shard_size: 500, batch: 128, model: paper, epochs: 200, train_batch: 32}
+  # count/shard_size/batch: samples per tier; model/epochs/train_batch: the GNN; eval_limit: samples per
+  # evaluated source (null: all); tune_steps/tune_epochs: tuning by optimising / by training (Table 2)
+  smoke: {count: 30, shard_size: 15, batch: 15, model: tiny, epochs: 2, train_batch: 8, eval_limit: 4,
+          tune_steps: 5, tune_epochs: 1}
+  cpu: {count: 2000, shard_size: 250, batch: 32, model: cpu, epochs: 30, train_batch: 32, eval_limit: null,
+        tune_steps: 100, tune_epochs: 10}
+  paper: {count: 40000, shard_size: 500, batch: 128, model: paper, epochs: 200, train_batch: 32,
+          eval_limit: null, tune_steps: 100, tune_epochs: 10}
 
 generate:
   template: template_square
@@ -20,3 +25,44 @@ train:
   keypoint_weight: 0.1   # L1(vertices) + 0.1 L1(keypoints), the authors' released loss
   augment: true
   noise: two_scale       # the authors' training noise on cloth pixels (render/sensor.py); null for none
+
+import_real:
+  release: ../shared/trtm_release   # the authors' release layout; a missing folder is reported, not fatal
+  split: test
+  cloths: [template_square, smaller_square, larger_square, rectangle, shirt]
+  checked_labels: labels/real       # person-checked COCO <cloth>.json, used instead of marker proposals
+
+evaluate:
+  synthetic: data/synthetic
+  synthetic_split: test
+  release: ../shared/trtm_release
+  release_split: test
+  labels: data/real                 # import_real's folders (one labels.json per cloth)
+  image_size: null                  # null: native size (552 px Blender, 720 px real)
+  batch: 8
+  limit: null
+  variants:
+    synthetic_trained: {checkpoint: data/models/reconstruction/best.pt, test_aug: true}
+
+ablation:
+  tune_image_size: 64               # silhouette resolution of the label-free tuning losses
+
+report:
+  table1_variant: synthetic_trained
+
+robot:
+  check_trials: 20
+  seed: 0
+
+manip:
+  template: template_square
+  tolerance: 0.03                  # querying levels: pairs within this similarity of the best share a level
+  fling: {swing_speed: 0.6}        # m/s; faster swings break the lay-down of a flat cloth
+  noise: two_scale                 # sensor noise on the observation of Simu-RE
+  test_rotations: 8
+  checkpoint: data/models/reconstruction/best.pt
+  counts: {smoke: 2, cpu: 20, paper: 500}      # crumpled cloths per tier and target
+  baselines:
+    smoke: {value_net_samples: 16, value_net_epochs: 5, vcd_samples: 16, vcd_epochs: 5, vcd_shots: 16}
+    cpu: {value_net_samples: 256, value_net_epochs: 40, vcd_samples: 128, vcd_epochs: 25, vcd_shots: 100}
+    paper: {value_net_samples: 20000, value_net_epochs: 60, vcd_samples: 5000, vcd_epochs: 40, vcd_shots: 500}

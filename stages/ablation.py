@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
 import yaml
 
@@ -24,7 +25,7 @@ def main() -> None:
     with open(args.params) as fh:
         params = yaml.safe_load(fh)
     try:
-        base, tr, ab = params["base"], params["train"], params["ablation"]
+        base, tr, ab, ev = params["base"], params["train"], params["ablation"], params["evaluate"]
         profile = params["profiles"][base["profile"]]
         model_cfg = CONFIGS[profile["model"]]
         train_cfg = TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]),
@@ -34,11 +35,13 @@ def main() -> None:
         tune_cfg = TuneConfig(steps=int(profile["tune_steps"]), image_size=int(ab["tune_image_size"]),
                               seed=int(base["seed"]))
         tune_epochs = int(profile["tune_epochs"])
-        limit = profile.get("eval_limit")
-        release, labels = ab.get("release"), ab.get("labels")
+        limit = profile.get("eval_limit", ev.get("limit"))
+        release, labels = ev.get("release"), ev.get("labels")
+        if labels is not None and not Path(labels).exists():
+            labels = None
     except (KeyError, TypeError, ValueError) as exc:
         raise SystemExit(f"{args.params}: missing or bad field {exc} (expected base.profile, profiles.<name>."
-                         "{model,epochs,train_batch,tune_steps,tune_epochs}, train, ablation.tune_image_size)") from None
+                         "{model,epochs,train_batch,tune_steps,tune_epochs}, train, evaluate, ablation.tune_image_size)") from None
     out = f"data/models/ablation/{args.variant}"
     record = run(args.variant, out, f"data/eval/{args.variant}.json", data="data/synthetic",
                  reference="data/models/reconstruction", model_cfg=model_cfg, train_cfg=train_cfg,

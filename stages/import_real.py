@@ -35,8 +35,13 @@ def main() -> None:
         raise SystemExit(f"params.yaml: missing field {exc} "
                          f"(expected import_real.release, .split, .cloths, .checked_labels)")
     summary: dict[str, dict] = {}
+    OUT.mkdir(parents=True, exist_ok=True)
     for cloth in cloths:
         images = release / cloth / "real" / split
+        if not images.is_dir():
+            summary[cloth] = {"source": None, "images": 0, "keypoints_visible": 0,
+                              "note": f"{images}: not found (import_real.release)"}
+            continue
         checked_file = checked / f"{cloth}.json"
         if checked_file.is_file():
             label_file, source = checked_file, "checked"

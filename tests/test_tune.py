@@ -8,7 +8,13 @@ import torch
 from trtm_bench.cloth.templates import square
 from trtm_bench.model.gnn import GNNConfig, TemplateGNN
 from trtm_bench.model.infer import render_observation
-from trtm_bench.model.tune import TuneConfig, observe, pixel_losses, tune_by_optimising, tune_by_training
+from trtm_bench.model.tune import (
+    TuneConfig,
+    observe,
+    pixel_losses,
+    tune_by_optimising,
+    tune_by_training,
+)
 from trtm_bench.render.registration import template_unit_m
 
 T = square()

@@ -132,6 +132,7 @@ _COMMANDS = (
     "trtm_bench.manip.cli",           # trial dual-arm | single-arm
     "trtm_bench.robot.cli",           # robot urdf | check
     "trtm_bench.log.cli",             # view, episodes
+    "trtm_bench.eval.cli",            # evaluate, report tables
 )
 
 
