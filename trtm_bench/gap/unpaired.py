@@ -9,7 +9,11 @@ training half of the measured images (a grid over its parameter; one simulator p
 batched over the simulated episodes, whose seeds are shared by all values) and scored on the
 held-out half: the gain is the held-out discrepancy of the baseline minus that of the fitted
 model, with a bootstrap interval over held-out images at level alpha / m (Bonferroni over the m
-causes). Gripper slip needs the actions, so it is not a candidate here.
+causes). Only the best significant cause is named and used as the extension: causes are fitted
+one at a time here, not stepwise, because a handful of images cannot support joint fits. Gripper
+slip needs the actions, so it is not a candidate here. A fit at the edge of a cause's range, or a
+gain carried by one statistic that sensor noise also moves (ridge curvature), is a lead to check
+with paired data, not a finding.
 """
 
 from __future__ import annotations
