@@ -126,3 +126,15 @@ def test_two_processes_under_torchrun_train_as_one(tiny_set, tmp_path):
     off = sum(int(((w1[k].double() - w2[k].double()).abs() > 1e-4).sum()) for k in w1)
     total = sum(w1[k].numel() for k in w1)
     assert off <= 1e-3 * total, f"{off} of {total} weights differ by more than 1e-4"
+
+
+def test_a_run_on_other_data_starts_afresh(tiny_set, tmp_path):
+    cfg = TrainConfig(epochs=1, batch_size=4, lr=3e-3, augment=False, noise=None)
+    train(tiny_set, tmp_path, TINY, cfg, progress=False)
+    first = (tmp_path / "history.csv").read_text().splitlines()
+    other = tmp_path / "other"
+    generate_tier("drag", 8, other / "drag", shard_size=8, batch=8, seed=5, progress=False, image_size=32)
+    m = train(other, tmp_path, TINY, TrainConfig(epochs=2, batch_size=4, lr=3e-3, augment=False, noise=None),
+              progress=False)
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    assert m["epoch"] == 1 and len(rows) == 3 and rows[1] != first[1]

@@ -50,6 +50,7 @@ class ShardDataset(Dataset):
                 tier_dirs = [d for d in tier_dirs if d.name in tiers]
         if not tier_dirs:
             raise DataError(f"{root}: no manifest.json here or in a sub-folder (expected a generated tier)")
+        self.tier_dirs = tier_dirs
         self.cache_shards = cache_shards
         self._cache: OrderedDict[Path, dict[str, np.ndarray]] = OrderedDict()
         self._index: list[tuple[Path, int, str]] = []  # (shard path, row, tier)

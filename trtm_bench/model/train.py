@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import logging
@@ -95,17 +96,31 @@ def _augment(img: torch.Tensor, target: torch.Tensor, gen: torch.Generator) -> t
     return img, target @ rot.T
 
 
-def _resumable(train_cfg: TrainConfig) -> dict[str, Any]:
-    # Everything but the epoch count: a longer run may continue a shorter one, nothing else may.
-    return {k: v for k, v in asdict(train_cfg).items() if k != "epochs"}
+def _resumable(train_cfg: TrainConfig, data_id: str | None = None) -> dict[str, Any]:
+    # Everything but the epoch count, and the data: a longer run may continue a shorter one on the
+    # same samples, nothing else may.
+    out = {k: v for k, v in asdict(train_cfg).items() if k != "epochs"}
+    if data_id is not None:
+        out["data"] = data_id
+    return out
+
+
+def data_fingerprint(ds) -> str:
+    """sha256 over the shard checksums a dataset reads (its manifests' per-shard sha256, in order)."""
+    h = hashlib.sha256()
+    for d in ds.tier_dirs:
+        manifest = ds._manifest(Path(d))
+        for shard in manifest["shards"]:
+            h.update(f"{manifest['tier']}/{shard['file']}:{shard['sha256']};".encode())
+    return h.hexdigest()
 
 
 def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig,
-                    train_cfg: TrainConfig | None = None) -> None:
+                    train_cfg: TrainConfig | None = None, data_id: str | None = None) -> None:
     """Write a checkpoint atomically (a killed run keeps the previous one)."""
     buf = io.BytesIO()
     torch.save({"version": CHECKPOINT_VERSION, "model_config": asdict(cfg), "epoch": epoch, "best_val": best,
-                "train_config": _resumable(train_cfg) if train_cfg else {},
+                "train_config": _resumable(train_cfg, data_id) if train_cfg else {},
                 "model": model.state_dict(), "optimizer": opt.state_dict()}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
@@ -177,10 +192,11 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     history: list[dict[str, float]] = []
     last = out / "last.pt"
     ck = load_checkpoint(last, model_cfg) if last.exists() else None
-    if ck is not None and ck.get("train_config") != _resumable(train_cfg):
+    data_id = data_fingerprint(train_ds)
+    if ck is not None and ck.get("train_config") != _resumable(train_cfg, data_id):
         if ctx.main:
-            log.warning("%s was trained with %s; starting afresh with %s", last, ck.get("train_config"),
-                        _resumable(train_cfg))
+            log.warning("%s was trained with other settings or data (%s); starting afresh with %s", last,
+                        ck.get("train_config"), _resumable(train_cfg, data_id))
         ck = None
     if ck is not None:
         model.load_state_dict(ck["model"])
@@ -239,9 +255,10 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         history.append(row)
         if ctx.main:
             if val["val_vertex_l1"] < best:
-                save_checkpoint(out / "best.pt", model, opt, epoch, val["val_vertex_l1"], model_cfg, train_cfg)
+                save_checkpoint(out / "best.pt", model, opt, epoch, val["val_vertex_l1"], model_cfg, train_cfg,
+                                data_id)
             best = min(best, val["val_vertex_l1"])
-            save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg)
+            save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg, data_id)
             _write_outputs(out, history, best, template)
         best = min(best, val["val_vertex_l1"])
         ctx.barrier()
