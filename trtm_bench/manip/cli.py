@@ -40,8 +40,13 @@ def cmd_querying(args: argparse.Namespace) -> int:
     from trtm_bench.cloth.templates import get_template
     from trtm_bench.manip.querying import build_querying, fling_ranges, save_querying
 
+    robot = None
+    if args.robot:
+        from trtm_bench.robot import YuMi
+
+        robot = YuMi()
     lists = build_querying(get_template(args.template), ranges=fling_ranges(json.loads(args.fling) if args.fling else None),
-                           group_subset=args.groups, tolerance=args.tolerance)
+                           group_subset=args.groups, tolerance=args.tolerance, robot=robot)
     save_querying(args.out, lists)
     for target, entry in lists["targets"].items():
         print(f"{target}: level 0 {entry['levels'][0] if entry['levels'] else []}")
@@ -82,7 +87,8 @@ def _spec(args: argparse.Namespace, kind: str, target: str):
 
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
-                     extra={"checkpoint": args.checkpoint, "noise": args.noise})
+                     extra={"checkpoint": args.checkpoint, "noise": args.noise}, robot=args.robot,
+                     retime=args.retime)
 
 
 def _report(out: str, summary: dict) -> None:
@@ -91,6 +97,12 @@ def _report(out: str, summary: dict) -> None:
         m = entry[final]
         print(f"{tier:>5}: {final} {m['mean']:.4f} [{m['ci_low']:.4f}, {m['ci_high']:.4f}]  n={entry['n']} "
               f"broken={entry['n_broken']}")
+    robot = summary["tiers"].get("all", {})
+    if "robot_reached" in robot:
+        print(f"robot: reached {robot['robot_reached']['mean']:.3f}, within limits and smooth "
+              f"{robot['robot_ok']['mean']:.3f}, collision-free {robot.get('robot_collision_free', {}).get('mean', float('nan')):.3f}, "
+              f"missed grasps {robot['robot_missed_grasps']['mean']:.2f}/trial, "
+              f"time scale {robot['robot_time_scale']['mean']:.2f}")
     print(f"{out}: trials.csv, summary.json, episodes/")
 
 
@@ -112,6 +124,17 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
         if lists.get("fling") != asdict(fling):
             raise SystemExit(f"{path}: field fling {lists.get('fling')} is not the fling of these trials "
                              f"{asdict(fling)} (pass the list's --fling, or remake the list)")
+        from trtm_bench.manip.querying import pick_order_name
+
+        want = "pair"
+        if args.robot:
+            from trtm_bench.robot import YuMi
+
+            want = pick_order_name(YuMi())
+        if lists.get("pick_order", "pair") != want:
+            raise SystemExit(f"{path}: field pick_order {lists.get('pick_order', 'pair')!r} is not the pick order of "
+                             f"these trials {want!r} (make the list with{'out' if args.robot else ''} "
+                             f"--no-robot, or run the trials with{'out' if not args.robot else ''} it)")
         policy = QueryingPolicy(lists, args.target, template)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
@@ -163,6 +186,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int, default=16, help="cloths simulated together")
     p.add_argument("--template", default="template_square")
     p.add_argument("--writers", type=_words, default=("mcap", "rerun"), help="episode writers (trtm_bench.log)")
+    p.add_argument("--no-robot", dest="robot", action="store_false",
+                   help="free-floating grippers that follow the programme exactly (default: the YuMi carries it out)")
+    p.add_argument("--no-retime", dest="retime", action="store_false",
+                   help="with the robot, the cloth keeps the programme's timing (default: the robot's time-scaled clock)")
     p.add_argument("--out", required=True)
 
 
@@ -177,6 +204,9 @@ def register(sub) -> None:
     q.add_argument("--groups", type=_groups, default=None, help="only pairs among these groups (default: all 25)")
     q.add_argument("--tolerance", type=float, default=0.03, help="similarity band of one level")
     q.add_argument("--fling", help='JSON overrides of the fling, e.g. {"swing_speed": 0.6}')
+    q.add_argument("--no-robot", dest="robot", action="store_false",
+                   help="flip each pair group i first, as trials with --no-robot do (default: the pull-back towards the "
+                        "robot, as the robot trials order the picks)")
     q.set_defaults(func=cmd_querying)
 
     tr = tsub.add_parser("train", help="train a baseline in the simulator (value-net or vcd)")

@@ -50,6 +50,7 @@ class QueryingPolicy:
     """Ours (dual-arm): the first level of the target's querying list with a visible pair."""
 
     name = "ours"
+    pick_order_free = True  # a listed pair is unordered: the trials may flip it either way
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate) -> None:
         try:
@@ -74,6 +75,7 @@ class RandomPairPolicy:
     """The floor (dual-arm): two distinct visible groups drawn uniformly (any two if fewer are visible)."""
 
     name = "random"
+    pick_order_free = True
 
     def __init__(self, template: ClothTemplate) -> None:
         self.members = G.group_members(template)

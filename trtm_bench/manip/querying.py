@@ -76,15 +76,44 @@ def flip_programmes(vertices: np.ndarray, template: ClothTemplate, picks: np.nda
                                     for b in range(len(vertices))])
 
 
+def order_picks(picks: np.ndarray, robot) -> tuple[np.ndarray, np.ndarray]:
+    """Each cloth's two picks in the order whose fling pull-back heads towards `robot`
+    (`trtm_bench.robot.order_fling_picks`; the fling is centred on the origin).
+
+    Shapes: picks `[B, 2, 2]` xy (m) -> ordered picks `[B, 2, 2]`, swapped `[B]` bool.
+    """
+    from trtm_bench.robot import order_fling_picks
+
+    out = np.array(picks, dtype=np.float64, copy=True)
+    swapped = np.zeros(len(out), dtype=bool)
+    for b in range(len(out)):
+        a, c = order_fling_picks(robot, out[b, 0], out[b, 1])
+        swapped[b] = not np.array_equal(a, out[b, 0])
+        out[b] = np.stack([a, c])
+    return out, swapped
+
+
+def pick_order_name(robot) -> str:
+    """How a list's or a trial's fling picks are ordered: "pair" (as the policy gives them) or
+    "towards x,y" (the pull-back towards the robot's body at x, y, m)."""
+    if robot is None:
+        return "pair"
+    return "towards " + ",".join(f"{v:.3f}" for v in robot.base_xyz[:2])
+
+
 def simulate_pairs(sim: ClothSimulator, pairs: np.ndarray, members: np.ndarray,
-                   ranges: actions.FlingRanges = MANIP_FLING) -> tuple[np.ndarray, np.ndarray]:
-    """The canonical flat cloth flipped through every pair of groups, in one batched run.
+                   ranges: actions.FlingRanges = MANIP_FLING, robot=None) -> tuple[np.ndarray, np.ndarray]:
+    """The canonical flat cloth flipped through every pair of groups, in one batched run; with a
+    `robot` (a `trtm_bench.robot.YuMi`) each pair's picks are ordered as the trials order them
+    for it (`order_picks`), else group i before group j.
 
     Shapes: pairs `[P, 2]` group indices -> end vertices `[P, V, 3]` (m), sound `[P]` bool.
     """
     rest = sim.rest_state(len(pairs))
     pos = G.group_positions(rest, members)  # [P, G, 3]
     picks = np.stack([pos[np.arange(len(pairs)), pairs[:, 0], :2], pos[np.arange(len(pairs)), pairs[:, 1], :2]], 1)
+    if robot is not None:
+        picks = order_picks(picks, robot)[0]
     result = sim.run(rest, flip_programmes(rest, sim.template, picks, ranges))
     return result.vertices, result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
 
@@ -126,7 +155,7 @@ def band_levels(pairs: np.ndarray, scores: np.ndarray, tolerance: float) -> list
 
 def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
                    ranges: actions.FlingRanges = MANIP_FLING, group_subset: list[int] | None = None,
-                   tolerance: float = 0.03, targets: tuple[str, ...] = TARGETS) -> dict[str, Any]:
+                   tolerance: float = 0.03, targets: tuple[str, ...] = TARGETS, robot=None) -> dict[str, Any]:
     """The querying lists of every target for one template (the JSON `save_querying` writes).
 
     Args:
@@ -136,19 +165,21 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
         group_subset: only pairs among these groups (for small lists); all groups by default.
         tolerance: score band of one level (similarity, 0.03 = 3 points).
         targets: which targets to list.
+        robot: a `trtm_bench.robot.YuMi`: flip each pair in the order the robot trials use (the
+            pull-back towards the robot); None: group i before group j (trials without the robot).
     """
     sim = sim or ClothSimulator(template)
     members = G.group_members(template)
     chosen = list(range(len(members))) if group_subset is None else sorted({int(g) for g in group_subset})
     pairs = np.array(list(combinations(chosen, 2)), dtype=np.int64)
-    end, sound = simulate_pairs(sim, pairs, members, ranges)
+    end, sound = simulate_pairs(sim, pairs, members, ranges, robot)
     out: dict[str, Any] = {
         "format": FORMAT, "version": VERSION,
         "template": {"name": template.name, "rows": template.rows, "cols": template.cols,
                      "size_x": template.size_x, "size_y": template.size_y},
         "groups": {"per_side": G.GROUPS_PER_SIDE, "block": G.BLOCK, "stride": G.STRIDE,
                    "min_visible": G.MIN_VISIBLE, "subset": chosen},
-        "fling": asdict(ranges), "tolerance": tolerance,
+        "fling": asdict(ranges), "pick_order": pick_order_name(robot), "tolerance": tolerance,
         "pairs": pairs.tolist(), "sound": sound.tolist(),
         "coverage": [round(float(c), 5) for c in cloth_coverage(end, template)],
         "targets": {},

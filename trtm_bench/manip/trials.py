@@ -5,6 +5,14 @@ Dual-arm: up to 2 flips for the flat target, 1 for triangle and rectangle. Singl
 Trial cloths come from `cloth.tiers.simulate_tier` with seeds `TRIAL_SEED_BASE + seed + index`
 (disjoint from the generated datasets' seeds), so a trial is the same cloth for every policy.
 
+With the robot (the default, `TrialSpec.robot`), every programme is carried out by the dual-arm YuMi
+(`manip.execution.RobotExecutor`): the cloth follows the gripper points the robot reaches, the joint
+trajectory is logged per step (the episode carries the URDF), dual-arm picks whose order the policy
+leaves free are ordered so the fling's pull-back heads towards the robot, and each trial's result
+gains `robot_*` metrics per action (`robot_<key>_<step>`) and over the trial (`robot_<key>`):
+reached, unreached / beyond-reach / joint-limit frames, missed grasps, IK jumps, time scale and
+collisions. Without it (`robot=False`) the free-floating grippers follow the programme exactly.
+
 Outputs under `out/`: `results/<tier>/<index>.json` per trial (written when its batch ends: a
 killed run redoes at most one batch per tier, a rerun skips finished trials), `episodes/<tier>/<index>`
 (`.mcap` + `.rrd` through `trtm_bench.log.Episode`), `trials.csv` (one row per trial) and
@@ -48,8 +56,10 @@ TRIAL_SEED_BASE = 7_000_000
 FLIPS = {"flat": 2, "triangle": 1, "rectangle": 1}
 DRAGS = 4
 KINDS = ("dual-arm", "single-arm")
-# Gripper positions are logged every this many simulator frames (10 Hz at 240 Hz).
+# Gripper positions (and the robot's joints) are logged every this many frames (10 Hz at 240 Hz).
 GRIPPER_LOG_EVERY = 24
+# Robot metrics summarised per tier (when the trials ran with the robot).
+ROBOT_SUMMARY = ("robot_reached", "robot_ok", "robot_collision_free", "robot_missed_grasps", "robot_time_scale")
 
 
 @dataclass(frozen=True)
@@ -59,6 +69,8 @@ class TrialSpec:
     kind: "dual-arm" or "single-arm"; policy: "ours", "random", "value-net" (dual-arm) or "vcd"
     (single-arm); target: the dual-arm target (single-arm flattens: "flat"); mesh: "gt" or "re";
     tiers: which crumpling tiers; count: trials per tier; batch: cloths simulated together.
+    robot: carry out the programmes with the YuMi (else free-floating grippers); retime: with the
+    robot, the cloth follows the robot's time-scaled clock (else the programme's own timing).
     """
 
     kind: str
@@ -72,6 +84,8 @@ class TrialSpec:
     template: str = "template_square"
     writers: tuple[str, ...] = ("mcap", "rerun")
     extra: dict[str, Any] = field(default_factory=dict)
+    robot: bool = True
+    retime: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -132,21 +146,27 @@ def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
             lo, hi = bootstrap_ci(vals, seed=spec.seed)
             finite = vals[np.isfinite(vals)]
             entry[key] = {"mean": float(finite.mean()) if len(finite) else float("nan"), "ci_low": lo, "ci_high": hi}
+        for key in ROBOT_SUMMARY:
+            vals = np.array([float(r[key]) for r in sel if isinstance(r.get(key), (bool, int, float))], np.float64)
+            if len(vals):
+                lo, hi = bootstrap_ci(vals, seed=spec.seed)
+                entry[key] = {"mean": float(vals.mean()), "ci_low": lo, "ci_high": hi}
         out["tiers"][tier] = entry
     return out
 
 
-def _episode(stem: Path, spec: TrialSpec, metadata: dict[str, Any]):
+def _episode(stem: Path, spec: TrialSpec, metadata: dict[str, Any], urdf: str | None = None):
     from trtm_bench.log import Episode
 
-    return Episode(stem, writers=spec.writers, metadata=metadata)
+    return Episode(stem, writers=spec.writers, metadata=metadata, urdf=urdf)
 
 
 class _Logger:
     """One episode per trial; every event goes through one method here."""
 
-    def __init__(self, episodes: list[Any], template: ClothTemplate) -> None:
+    def __init__(self, episodes: list[Any], template: ClothTemplate, joint_names: tuple[str, ...] | None = None) -> None:
         self.episodes = episodes
+        self.joint_names = joint_names
         self.faces = template.faces
         self.time = np.zeros(len(episodes))
         self.step = np.zeros(len(episodes), dtype=np.int64)
@@ -160,7 +180,14 @@ class _Logger:
             ep.mesh(k, t, "reconstructed", view.vertices[b], self.faces, view.visible[b])
         ep.metrics(k, t, metrics)
 
-    def action(self, b: int, choice, traj: GripperTrajectory, frames: int, frame_dt: float) -> None:
+    def joints(self, b: int, q: np.ndarray) -> None:
+        """The robot's posture `[nq]` at the current step and time."""
+        if self.joint_names is not None:
+            self.episodes[b].joints(int(self.step[b]), float(self.time[b]), self.joint_names, q)
+
+    def action(self, b: int, choice, traj: GripperTrajectory, frames: int, frame_dt: float,
+               report: Any = None) -> None:
+        """`traj`: the programme the cloth followed; `report`: its `execution.ExecutionReport` with the robot."""
         ep = self.episodes[b]
         k = int(self.step[b])
         if choice.group_positions is not None:
@@ -168,6 +195,10 @@ class _Logger:
         n = int(traj.lengths[b])
         for f in list(range(0, n, GRIPPER_LOG_EVERY)) + [n - 1]:
             ep.grippers(k, float(self.time[b] + f * frame_dt), traj.positions[b, :, f], traj.active[b, :, f])
+        if report is not None and self.joint_names is not None:
+            jt, times = report.joints, report.times
+            for f in list(range(0, jt.n_frames, GRIPPER_LOG_EVERY)) + [jt.n_frames - 1]:
+                ep.joints(k, float(self.time[b] + times[f]), self.joint_names, jt.q[f])
         self.time[b] += frames * frame_dt
         self.step[b] += 1
 
@@ -181,10 +212,46 @@ def _programmes(spec: TrialSpec, vertices: np.ndarray, template: ClothTemplate, 
                                     for b in range(len(vertices))])
 
 
+def order_choices(choices: list, robot) -> np.ndarray:
+    """Dual-arm choices whose pick order is free, reordered in place so each fling's pull-back heads
+    towards `robot` (the pair is reordered with its picks); returns `[B]` which were swapped."""
+    picks, swapped = robot.order(np.stack([c.picks for c in choices]))
+    for c, p, s in zip(choices, picks, swapped):
+        c.picks = p
+        if s and c.pair is not None:
+            c.pair = tuple(reversed(c.pair))
+    return swapped
+
+
+@dataclass
+class Act:
+    """One action of a batch: the programme asked for, the one the cloth followed, the simulation,
+    and with the robot one `execution.ExecutionReport` per cloth."""
+
+    programme: GripperTrajectory
+    followed: GripperTrajectory
+    result: Any
+    reports: list[Any] | None
+
+
+def act(spec: TrialSpec, sim: ClothSimulator, x: np.ndarray, choices: list, fling: actions.FlingRanges,
+        drag: actions.PickPlaceRanges, robot=None, seeds: list[int] | None = None) -> Act:
+    """Carry out `choices` on cloths `x [B, V, 3]`: their programmes, through `robot` (an
+    `execution.RobotExecutor`, IK seeded per cloth by `seeds`) when given, then simulated."""
+    traj = _programmes(spec, x, sim.template, choices, fling, drag)
+    if robot is None:
+        return Act(traj, traj, sim.run(x, traj), None)
+    followed, reports = robot.execute(traj, list(seeds if seeds is not None else range(len(x))))
+    return Act(traj, followed, sim.run(x, followed), reports)
+
+
 def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray, np.random.Generator], View],
               policy, tier: str, indices: list[int], episode_dir: Path, rng: np.random.Generator,
-              fling: actions.FlingRanges, drag: actions.PickPlaceRanges, masks: np.ndarray) -> list[dict[str, Any]]:
-    """Run one batch of trials of a tier; returns one result row per trial."""
+              fling: actions.FlingRanges, drag: actions.PickPlaceRanges, masks: np.ndarray,
+              robot=None) -> list[dict[str, Any]]:
+    """Run one batch of trials of a tier; returns one result row per trial. `robot`: an
+    `execution.RobotExecutor` that carries out the programmes (None: free-floating grippers)."""
+    from trtm_bench.manip.execution import combine
     from trtm_bench.render.visibility import visibility
 
     template = sim.template
@@ -194,6 +261,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     rows = [{"kind": spec.kind, "policy": spec.policy, "mesh": spec.mesh, "target": spec.target, "tier": tier,
              "index": i, "seed": s, "sound": True} for i, s in zip(indices, seeds)]
     alive = np.ones(len(indices), dtype=bool)
+    robot_steps: list[list[dict[str, Any]]] = [[] for _ in indices]
 
     def score(step: int, view: View, logger: _Logger) -> None:
         cov = cloth_coverage(x, template)
@@ -207,24 +275,34 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
             if sim_t is not None:
                 m[f"similarity_{spec.target}"] = float(sim_t[b])
                 rows[b][f"similarity_{step}"] = float(sim_t[b])
+            if robot is not None and step > 0 and len(robot_steps[b]) == step:
+                m.update({k: float(v) for k, v in robot_steps[b][-1].items() if isinstance(v, (bool, int, float))})
             logger.state(b, view, x, vis, m)
 
     with ExitStack() as stack:
         episodes = [stack.enter_context(_episode(
             episode_dir / tier / f"{i:05d}", spec,
             {"kind": spec.kind, "policy": spec.policy, "mesh": spec.mesh, "target": spec.target, "tier": tier,
-             "index": i, "seed": s, "crumpling": crumpled.params[b]}))
+             "index": i, "seed": s, "crumpling": crumpled.params[b], "robot": robot is not None},
+            urdf=robot.urdf if robot is not None else None))
             for b, (i, s) in enumerate(zip(indices, seeds))]
         for ep in episodes:
             ep.params({"fling": asdict(fling), "pick_place": asdict(drag), "n_actions": spec.n_actions,
+                       "robot": robot is not None, "robot_retime": bool(robot is not None and robot.retime),
                        **{k: v for k, v in spec.extra.items() if isinstance(v, (str, int, float, bool, type(None)))}})
-        logger = _Logger(episodes, template)
+        logger = _Logger(episodes, template, robot.joint_names if robot is not None else None)
+        if robot is not None:
+            for b in range(len(indices)):
+                logger.joints(b, robot.home)
         view = source(x, rng)
         score(0, view, logger)
         for step in range(1, spec.n_actions + 1):
             choices = policy.choose(view, rng)
-            traj = _programmes(spec, x, template, choices, fling, drag)
-            result = sim.run(x, traj)
+            swapped = np.zeros(len(indices), dtype=bool)
+            if robot is not None and spec.kind == "dual-arm" and getattr(policy, "pick_order_free", False):
+                swapped = order_choices(choices, robot)
+            done = act(spec, sim, x, choices, fling, drag, robot, [s * 16 + step for s in seeds])
+            result = done.result
             sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
             for b in range(len(indices)):
                 if not alive[b]:
@@ -233,7 +311,21 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                 rows[b][f"picks_{step}"] = " ".join(f"{v:.4f}" for v in np.ravel(choices[b].picks))
                 if "level" in choices[b].info:
                     rows[b][f"level_{step}"] = choices[b].info["level"]
-                logger.action(b, choices[b], traj, int(result.frames[b]), sim.step.frame_dt)
+                report = done.reports[b] if done.reports is not None else None
+                if report is not None:
+                    m = report.metrics()
+                    robot_steps[b].append(m)
+                    rows[b][f"picks_swapped_{step}"] = bool(swapped[b])
+                    rows[b].update({f"{k}_{step}": v for k, v in m.items()})
+                    messages = report.joints.report.messages + [
+                        f"gripper {g}: grasp missed (the robot stops {1000 * report.joints.pos_error[0, g]:.0f} mm "
+                        "from the pick)" for g in np.flatnonzero(report.missed)]
+                    rows[b][f"robot_messages_{step}"] = "; ".join(messages)
+                    episodes[b].params({f"robot_step_{step}": {**m, "messages": messages}})
+                    if not m["robot_reached"] or m["robot_missed_grasps"]:
+                        log.warning("trial %s/%d action %d: the robot does not reach the programme: %s", tier,
+                                    indices[b], step, "; ".join(messages))
+                logger.action(b, choices[b], done.followed, int(result.frames[b]), sim.step.frame_dt, report)
                 if sound[b]:
                     x[b] = result.vertices[b]
                 else:
@@ -242,6 +334,8 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     log.warning("trial %s/%d: the simulator broke at action %d", tier, indices[b], step)
             view = source(x, rng)
             score(step, view, logger)
+    for b in range(len(indices)):
+        rows[b].update(combine(robot_steps[b]))
     return rows
 
 
@@ -266,12 +360,15 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
     """Record the spec; a folder made by another spec (bar the count) is not resumed into."""
     path = out / "spec.json"
     mine = {k: v for k, v in asdict(spec).items() if k not in ("count", "extra", "writers", "batch")}
+    if not spec.robot:
+        mine.pop("retime")  # the programme's own clock either way
     if path.exists():
         try:
             theirs = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: unreadable ({exc})") from exc
         theirs = {k: v for k, v in theirs.items() if k in mine}
+        theirs.setdefault("robot", False)  # folders from before the robot ran without it
         if theirs != json.loads(json.dumps(mine)):
             raise ValueError(f"{path}: {out} holds trials of another spec {theirs}; expected {mine} "
                              "(use another --out or delete the folder)")
@@ -306,7 +403,7 @@ def _finite_json(obj: Any) -> Any:
 
 def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSimulator | None = None,
                fling: actions.FlingRanges | None = None, drag: actions.PickPlaceRanges | None = None,
-               progress: bool = True) -> dict[str, Any]:
+               progress: bool = True, robot=None) -> dict[str, Any]:
     """Run (or finish) every trial of `spec` under `out`; returns the summary.
 
     Args:
@@ -316,6 +413,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
         policy: a policy with `choose(view, rng) -> list[Choice]` (`policies`, `value_net`, `vcd`).
         sim: the simulator (a default one of the spec's template).
         fling, drag: the dual-arm and single-arm actions.
+        robot: the `execution.RobotExecutor` when `spec.robot` (a default one, closed at the end, if None).
     """
     from trtm_bench.manip.querying import MANIP_DRAG, MANIP_FLING
 
@@ -330,14 +428,22 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
     todo = [(tier, i) for tier in spec.tiers for i in range(spec.count) if not _result_path(out, tier, i).exists()]
     bar = tqdm(total=len(todo), desc=f"trials {spec.kind} {spec.policy} {spec.target}", unit="trial",
                disable=not progress)
-    for tier in spec.tiers:
-        pending = [i for t, i in todo if t == tier]
-        for start in range(0, len(pending), spec.batch):
-            indices = pending[start:start + spec.batch]
-            rng = np.random.default_rng([spec.seed, TIERS.index(tier), indices[0]])
-            rows = run_batch(spec, sim, source, policy, tier, indices, out / "episodes", rng, fling, drag, masks)
-            for r in rows:
-                atomic_write_json(_result_path(out, tier, r["index"]), _finite_json(r))
-            bar.update(len(indices))
+    with ExitStack() as stack:
+        if spec.robot and robot is None and todo:
+            from trtm_bench.manip.execution import RobotExecutor
+
+            robot = stack.enter_context(RobotExecutor(retime=spec.retime))
+        elif not spec.robot:
+            robot = None
+        for tier in spec.tiers:
+            pending = [i for t, i in todo if t == tier]
+            for start in range(0, len(pending), spec.batch):
+                indices = pending[start:start + spec.batch]
+                rng = np.random.default_rng([spec.seed, TIERS.index(tier), indices[0]])
+                rows = run_batch(spec, sim, source, policy, tier, indices, out / "episodes", rng, fling, drag, masks,
+                                 robot)
+                for r in rows:
+                    atomic_write_json(_result_path(out, tier, r["index"]), _finite_json(r))
+                bar.update(len(indices))
     bar.close()
     return write_tables(out, _load_rows(out, spec), spec)
