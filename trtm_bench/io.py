@@ -32,3 +32,29 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def save_torch(path: str | Path, payload: dict[str, Any]) -> None:
+    """`torch.save` a dict of tensors and plain values atomically."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_torch(path: str | Path, kind: str, version: int) -> dict[str, Any]:
+    """Load a file written by `save_torch` safely (`weights_only=True`) and check that its `kind` and
+    `version` fields are the expected ones; errors name the file and the field."""
+    import torch
+
+    path = Path(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable {kind} checkpoint ({exc})") from exc
+    if not isinstance(ck, dict) or ck.get("kind") != kind or ck.get("version") != version:
+        raise ValueError(f"{path}: field kind/version: expected a {kind} checkpoint of version {version}")
+    return ck

@@ -12,7 +12,6 @@ coverage gain for one state), and data and training fit minutes on a CPU at smal
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 from dataclasses import asdict, dataclass
@@ -28,7 +27,7 @@ from tqdm import tqdm
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
-from trtm_bench.io import atomic_write_bytes
+from trtm_bench.io import load_torch, save_torch
 from trtm_bench.manip.metrics import cloth_coverage
 from trtm_bench.manip.observe import GroundTruthSource, View
 from trtm_bench.manip.policies import Choice
@@ -265,21 +264,13 @@ def fit(data: dict[str, np.ndarray], cfg: ValueNetConfig = ValueNetConfig(), epo
 
 def save(path: str | Path, model: FlingValueNet, history: dict[str, Any]) -> None:
     """Write the weights, config and training record atomically."""
-    buf = io.BytesIO()
-    torch.save({"version": VERSION, "kind": "fling-value-net", "config": asdict(model.config),
-                "history": history, "model": model.state_dict()}, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    save_torch(path, {"version": VERSION, "kind": "fling-value-net", "config": asdict(model.config),
+                      "history": history, "model": model.state_dict()})
 
 
 def load(path: str | Path) -> FlingValueNet:
     """Load a saved value network safely (`weights_only=True`); errors name the file."""
-    path = Path(path)
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable value-network checkpoint ({exc})") from exc
-    if not isinstance(ck, dict) or ck.get("kind") != "fling-value-net" or ck.get("version") != VERSION:
-        raise ValueError(f"{path}: field kind/version: expected a fling-value-net checkpoint of version {VERSION}")
+    ck = load_torch(path, "fling-value-net", VERSION)
     cfg = dict(ck["config"])
     cfg["widths_m"] = tuple(cfg["widths_m"])
     model = FlingValueNet(ValueNetConfig(**cfg))

@@ -12,7 +12,6 @@ net displacement over the whole action in one shot and trains on a few hundred s
 
 from __future__ import annotations
 
-import io
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
-from trtm_bench.io import atomic_write_bytes
+from trtm_bench.io import load_torch, save_torch
 from trtm_bench.manip.observe import GroundTruthSource, View
 from trtm_bench.manip.policies import Choice
 from trtm_bench.manip.querying import MANIP_DRAG
@@ -255,21 +254,13 @@ def fit(samples: list[dict[str, np.ndarray]], cfg: VCDConfig = VCDConfig(), epoc
 
 def save(path: str | Path, model: ParticleDynamics, history: dict[str, Any]) -> None:
     """Write the weights, config and training record atomically."""
-    buf = io.BytesIO()
-    torch.save({"version": VERSION, "kind": "vcd-dynamics", "config": asdict(model.config), "history": history,
-                "model": model.state_dict()}, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    save_torch(path, {"version": VERSION, "kind": "vcd-dynamics", "config": asdict(model.config),
+                      "history": history, "model": model.state_dict()})
 
 
 def load(path: str | Path) -> ParticleDynamics:
     """Load a saved dynamics model safely (`weights_only=True`); errors name the file."""
-    path = Path(path)
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable dynamics checkpoint ({exc})") from exc
-    if not isinstance(ck, dict) or ck.get("kind") != "vcd-dynamics" or ck.get("version") != VERSION:
-        raise ValueError(f"{path}: field kind/version: expected a vcd-dynamics checkpoint of version {VERSION}")
+    ck = load_torch(path, "vcd-dynamics", VERSION)
     model = ParticleDynamics(VCDConfig(**ck["config"]))
     model.load_state_dict(ck["model"])
     return model.eval()
