@@ -200,3 +200,33 @@ stages:
           cache: false
       - reports/fig5.csv:
           cache: false
+  gap:
+    # where the simulation disagrees with measured images, which named cause explains it, the fitted
+    # extension (cloth_params.yaml for generate.cloth_params; extension.yaml for the sensor)
+    cmd: python stages/gap.py
+    deps:
+      - stages/gap.py
+      - trtm_bench/gap
+      - trtm_bench/cloth
+      - trtm_bench/render
+    params:
+      - base
+      - gap
+    outs:
+      - data/gap/real
+      - reports/gap/gap.md:
+          cache: false
+      - reports/gap/cloth_params.yaml:
+          cache: false
+      - reports/gap/extension.yaml:
+          cache: false
+    metrics:
+      - reports/gap/gap.json:
+          cache: false
+    plots:
+      - reports/gap/gap_statistics.png:
+          cache: false
+      - reports/gap/gap_examples.png:
+          cache: false
+      - reports/gap/gap_ranking.png:
+          cache: false

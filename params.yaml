@@ -66,3 +66,16 @@ manip:
     smoke: {value_net_samples: 16, value_net_epochs: 5, vcd_samples: 16, vcd_epochs: 5, vcd_shots: 16}
     cpu: {value_net_samples: 256, value_net_epochs: 40, vcd_samples: 128, vcd_epochs: 25, vcd_shots: 100}
     paper: {value_net_samples: 20000, value_net_epochs: 60, vcd_samples: 5000, vcd_epochs: 40, vcd_shots: 500}
+
+gap:
+  release: ../shared/trtm_release   # the measured images: the release's real depth images of one cloth
+  cloth: template_square
+  measured: data/gap/real           # the measured folder written from the release
+  measured_dir: null                # or a measured folder of your own (docs/measured_format.md)
+  out: reports/gap
+  causes: null                      # null: every named cause (trtm_bench/gap/causes.py)
+  alpha: 0.05                       # family-wise error over the causes tested in a round
+  grid_n: 5
+  n_sim: 12                         # simulated cloths compared with the measured distribution
+  image_px: 180
+  device: cpu

@@ -133,6 +133,7 @@ _COMMANDS = (
     "trtm_bench.robot.cli",           # robot urdf | check
     "trtm_bench.log.cli",             # view, episodes
     "trtm_bench.eval.cli",            # evaluate, report tables
+    "trtm_bench.gap.cli",             # gap
 )
 
 
