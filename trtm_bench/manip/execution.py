@@ -98,13 +98,14 @@ class RobotExecutor:
         collisions: check arm-table and arm-arm collisions with pybullet (every `stride`-th frame).
         retime: the cloth follows the robot's time-scaled clock (else the programme's own).
         grasp_miss_m: a gripper further than this from its pick at its first closed frame holds nothing.
+        base_xyz: the robot's body in the trial world, m (default: `trtm_bench.robot.BASE_XYZ`).
     """
 
     def __init__(self, collisions: bool = True, retime: bool = True, stride: int = COLLISION_STRIDE,
-                 grasp_miss_m: float = GRASP_MISS_M) -> None:
-        from trtm_bench.robot import YuMi
+                 grasp_miss_m: float = GRASP_MISS_M, base_xyz: tuple[float, float, float] | None = None) -> None:
+        from trtm_bench.robot import BASE_XYZ, YuMi
 
-        self.robot = YuMi()
+        self.robot = YuMi(base_xyz=BASE_XYZ if base_xyz is None else base_xyz)
         self.retime = bool(retime)
         self.grasp_miss_m = float(grasp_miss_m)
         self.bullet = None
