@@ -205,11 +205,11 @@ def test_value_net_and_random_dual_arm(tmp_path):
     assert main(["trial", "train", "--baseline", "value-net", "--samples", "4", "--epochs", "1", "--out", str(net)]) == 0
     out = tmp_path / "va"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "value-net", "--value-net", str(net),
-                 "--count", "2", "--tiers", "drag", "--out", str(out)]) == 0
+                 "--count", "2", "--tiers", "drag", "--no-robot", "--out", str(out)]) == 0
     _check_run(out, 1, True)
     out = tmp_path / "rand"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "random", "--count", "2",
-                 "--tiers", "drag", "--out", str(out)]) == 0
+                 "--tiers", "drag", "--no-robot", "--out", str(out)]) == 0
     _check_run(out, 1, True)
 
 
@@ -221,7 +221,7 @@ def test_single_arm_trials(tmp_path):
     assert main(["trial", "train", "--baseline", "vcd", "--samples", "4", "--epochs", "1", "--out", str(dyn)]) == 0
     out = tmp_path / "vcd"
     assert main(["trial", "single-arm", "--policy", "vcd", "--vcd", str(dyn), "--shots", "8", "--count", "2",
-                 "--tiers", "drag", "--out", str(out)]) == 0
+                 "--tiers", "drag", "--no-robot", "--out", str(out)]) == 0
     _check_run(out, 4, False)
 
 
