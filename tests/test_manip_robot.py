@@ -15,7 +15,13 @@ from trtm_bench.manip import groups as G
 from trtm_bench.manip.cli import main
 from trtm_bench.manip.execution import RobotExecutor, combine
 from trtm_bench.manip.policies import Choice, QueryingPolicy
-from trtm_bench.manip.querying import FORMAT, MANIP_DRAG, MANIP_FLING, VERSION, pick_order_name
+from trtm_bench.manip.querying import (
+    FORMAT,
+    MANIP_DRAG,
+    MANIP_FLING,
+    VERSION,
+    pick_order_name,
+)
 from trtm_bench.manip.trials import TrialSpec, act, run_trials
 
 ROBOT_KEYS = ("robot_reached", "robot_ok", "robot_unreached_frames", "robot_beyond_reach_frames",
@@ -115,6 +121,16 @@ def test_the_cloth_follows_the_reached_not_the_commanded_gripper(sim, template, 
     assert np.linalg.norm(end - reached) < 0.005
     free = sim.run(x, held).vertices[0, v]
     assert np.linalg.norm(free - commanded) < 0.005
+    # what is not reached is said, and so are collisions
+    from trtm_bench.robot import CollisionReport
+
+    text = " ".join(reports[0].messages())
+    assert "beyond_reach" in text and "grasp missed" not in text
+    reports[0].joints.collisions = CollisionReport(10, [2], [3, 4], -0.01, -0.02, {"yumi_link_3_r": 1}, {"a|b": 2})
+    text = " ".join(reports[0].messages())
+    assert "arm-table collisions at 1 checked frames (yumi_link_3_r)" in text and "arm-arm collisions at 2" in text
+    m = reports[0].metrics()
+    assert m["robot_collision_free"] is False and m["robot_arm_collision_frames"] == 2
 
     # The trials' path (programme, robot, simulation with settling).
     spec = TrialSpec("single-arm", "ours", tiers=("drag",), count=1)

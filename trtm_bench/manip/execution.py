@@ -40,18 +40,37 @@ class ExecutionReport:
     """One cloth's action through the robot.
 
     joints: the `trtm_bench.robot.JointTrajectory` (q `[T, nq]`, t `[T]` s, reached `[T, G, 3]` m, ...);
-    missed: `[G]` bool, grasps the gripper did not reach; retimed: whether the cloth followed the
+    missed: `[G]` bool, grasps the gripper did not reach; held: `[T, G]` bool, the programme's closed
+    frames; retimed: whether the cloth followed the
     robot's time-scaled clock (`joints.t`) or the programme's (`joints.t_programme`).
     """
 
     joints: Any
     missed: np.ndarray
+    held: np.ndarray
     retimed: bool
 
     @property
     def times(self) -> np.ndarray:
         """`[T]` s from the action's start at which the cloth sees each joint frame."""
         return self.joints.t if self.retimed else self.joints.t_programme
+
+    def messages(self) -> list[str]:
+        """One line per problem: the trajectory report's, missed grasps, collisions."""
+        jt = self.joints
+        out = list(jt.report.messages)
+        out += [f"gripper {g}: grasp missed (the robot stops {1000 * float(jt.pos_error[self._first_held(g), g]):.0f} mm "
+                "from the pick)" for g in np.flatnonzero(self.missed)]
+        col = jt.collisions
+        if col is not None and col.table_frames:
+            out.append(f"arm-table collisions at {len(col.table_frames)} checked frames ({', '.join(sorted(col.table_links))})")
+        if col is not None and col.arm_frames:
+            out.append(f"arm-arm collisions at {len(col.arm_frames)} checked frames ({', '.join(sorted(col.arm_pairs))})")
+        return out
+
+    def _first_held(self, g: int) -> int:
+        held = np.flatnonzero(self.held[:, g])
+        return int(held[0]) if held.size else 0
 
     def metrics(self) -> dict[str, Any]:
         """Flat `robot_*` numbers: the trajectory report, the collision report and missed grasps."""
@@ -153,7 +172,7 @@ class RobotExecutor:
         for g in range(len(missed)):
             held = np.flatnonzero(traj.active[index, g, :n])
             missed[g] = bool(held.size) and float(jt.pos_error[held[0], g]) > self.grasp_miss_m
-        return ExecutionReport(jt, missed, self.retime)
+        return ExecutionReport(jt, missed, traj.active[index, :, :n].T.copy(), self.retime)
 
     def execute(self, traj: GripperTrajectory, seeds: list[int]) -> tuple[GripperTrajectory, list[ExecutionReport]]:
         """The programme the cloth follows with the robot, and one report per cloth of `traj`.

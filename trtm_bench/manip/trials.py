@@ -317,9 +317,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     robot_steps[b].append(m)
                     rows[b][f"picks_swapped_{step}"] = bool(swapped[b])
                     rows[b].update({f"{k}_{step}": v for k, v in m.items()})
-                    messages = report.joints.report.messages + [
-                        f"gripper {g}: grasp missed (the robot stops {1000 * report.joints.pos_error[0, g]:.0f} mm "
-                        "from the pick)" for g in np.flatnonzero(report.missed)]
+                    messages = report.messages()
                     rows[b][f"robot_messages_{step}"] = "; ".join(messages)
                     episodes[b].params({f"robot_step_{step}": {**m, "messages": messages}})
                     if not m["robot_reached"] or m["robot_missed_grasps"]:
