@@ -160,6 +160,8 @@ stages:
       - trtm_bench/manip/querying.py
       - trtm_bench/manip/groups.py
       - trtm_bench/manip/metrics.py
+      - trtm_bench/robot/trajectory.py
+      - trtm_bench/robot/yumi.py
       - trtm_bench/cloth
     params:
       - base
@@ -176,6 +178,7 @@ stages:
       - trtm_bench/cloth
       - trtm_bench/render
       - trtm_bench/log
+      - trtm_bench/robot
       - data/manip/querying.json
       - data/models/reconstruction
     params:
