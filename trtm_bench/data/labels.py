@@ -323,6 +323,17 @@ def write_coco(path: str | Path, labels: Iterable[RawLabel], category: str = "cl
 
 
 # --- LabelMe ---------------------------------------------------------------------------------------
+def _read_each(files: list[Path], read) -> tuple[list[RawLabel], list[LabelError]]:
+    """Labels of every per-image file, and the errors of those that fail (no file stops the others)."""
+    labels, failures = [], []
+    for f in files:
+        try:
+            labels.append(read(f))
+        except LabelError as exc:
+            failures.append(exc)
+    return labels, failures
+
+
 def _labelme_file(path: Path, by_order: bool) -> RawLabel:
     file = str(path)
     doc = _load_json(path)
@@ -378,13 +389,7 @@ def read_labelme(path: str | Path, by_order: bool = False) -> tuple[list[RawLabe
     files = sorted(path.glob("*.json")) if path.is_dir() else [path]
     if not files:
         raise LabelError(path, None, None, "no LabelMe *.json files in this folder")
-    labels, failures = [], []
-    for f in files:
-        try:
-            labels.append(_labelme_file(f, by_order))
-        except LabelError as exc:
-            failures.append(exc)
-    return labels, failures
+    return _read_each(files, lambda f: _labelme_file(f, by_order))
 
 
 def write_labelme(folder: str | Path, labels: Iterable[RawLabel]) -> list[Path]:
@@ -573,13 +578,7 @@ def read_trtm(path: str | Path) -> tuple[list[RawLabel], list[LabelError]]:
     files = sorted(p for p in path.iterdir() if p.name.endswith(".real_keypoint.txt")) if path.is_dir() else [path]
     if not files:
         raise LabelError(path, None, None, "no {:06d}.real_keypoint.txt files in this folder")
-    labels, failures = [], []
-    for f in files:
-        try:
-            labels.append(_trtm_file(f))
-        except LabelError as exc:
-            failures.append(exc)
-    return labels, failures
+    return _read_each(files, _trtm_file)
 
 
 def write_trtm(folder: str | Path, labels: Iterable[RawLabel]) -> list[Path]:
