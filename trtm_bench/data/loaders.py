@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections import OrderedDict
 from pathlib import Path
@@ -62,6 +63,16 @@ class ShardDataset(Dataset):
                     sample = shard["first_sample"] + r
                     if split == "all" or _split_of(sample, split_seed, split_fractions) == split:
                         self._index.append((d / shard["file"], r, manifest["tier"]))
+
+    def fingerprint(self) -> str:
+        """sha256 over the shards this dataset reads (tier, file and checksum of each, in order):
+        equal fingerprints, equal samples."""
+        h = hashlib.sha256()
+        for d in self.tier_dirs:
+            manifest = self._manifest(d)
+            for shard in manifest["shards"]:
+                h.update(f"{manifest['tier']}/{shard['file']}:{shard['sha256']};".encode())
+        return h.hexdigest()
 
     @staticmethod
     def _manifest(d: Path) -> dict[str, Any]:

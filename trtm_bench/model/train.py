@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import logging
@@ -105,16 +104,6 @@ def _resumable(train_cfg: TrainConfig, data_id: str | None = None) -> dict[str, 
     return out
 
 
-def data_fingerprint(ds) -> str:
-    """sha256 over the shard checksums a dataset reads (its manifests' per-shard sha256, in order)."""
-    h = hashlib.sha256()
-    for d in ds.tier_dirs:
-        manifest = ds._manifest(Path(d))
-        for shard in manifest["shards"]:
-            h.update(f"{manifest['tier']}/{shard['file']}:{shard['sha256']};".encode())
-    return h.hexdigest()
-
-
 def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig,
                     train_cfg: TrainConfig | None = None, data_id: str | None = None) -> None:
     """Write a checkpoint atomically (a killed run keeps the previous one)."""
@@ -192,7 +181,7 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     history: list[dict[str, float]] = []
     last = out / "last.pt"
     ck = load_checkpoint(last, model_cfg) if last.exists() else None
-    data_id = data_fingerprint(train_ds)
+    data_id = train_ds.fingerprint()
     if ck is not None and ck.get("train_config") != _resumable(train_cfg, data_id):
         if ctx.main:
             log.warning("%s was trained with other settings or data (%s); starting afresh with %s", last,
