@@ -167,7 +167,8 @@ class FlingRanges:
     """Dual-arm grasp-hang-and-flip (FlingBot-style): grasp two points, lift and hang them apart at
     `hang_height`, swing forward by `forward` while descending, pull back by `backward` laying the
     cloth down, release just above the table. Heights and distances are for the 0.30 m template and
-    scale with the cloth's longest edge."""
+    scale with the cloth's longest edge. The swing is 0.6 m/s: at 1.2 m/s a flat cloth flipped through
+    adjacent corners strikes the table mid-swing and breaks the solver (strain over 0.5)."""
 
     hang_height: float = 0.40
     stretch: float = 0.9
@@ -175,7 +176,7 @@ class FlingRanges:
     backward: float = 0.30
     lay_height: float = 0.02
     lift_speed: float = 0.6
-    swing_speed: float = 1.2
+    swing_speed: float = 0.6
     hang_s: float = 0.3
     settle_s: float = 1.5
 

@@ -41,11 +41,8 @@ from trtm_bench.manip.metrics import TARGETS, cloth_coverage, silhouette_similar
 
 FORMAT = "trtm-bench querying list"
 VERSION = 1
-# The fling used by every dual-arm policy here. The simulator's default swing (1.2 m/s) breaks the
-# canonical cloth flipped through adjacent corners (a strain explosion when the 0.30 m hanging cloth
-# strikes the table mid-swing); 0.6 m/s flips it flat and folds it through diagonal corners and
-# opposite edge midpoints, as the authors' lists expect.
-MANIP_FLING = actions.FlingRanges(swing_speed=0.6)
+# The fling of the trials and lists: the action's defaults (a 0.6 m/s swing, see `FlingRanges`).
+MANIP_FLING = actions.FlingRanges()
 # The single-arm drag of every policy here. The default release height (0.01 m) drives the held patch
 # into cloth already lying at the place point and breaks the solver (strain > 0.5) on some crumpled
 # cloths; releasing at 0.02 m does not.
