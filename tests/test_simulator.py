@@ -213,3 +213,14 @@ def test_pick_place_carries_the_point_to_the_place(small_square):
     r = sim.run(flat[None], traj)
     assert r.ok.all()
     assert np.linalg.norm(r.vertices[0, params["grasp_vertex"], :2] - place) < 0.02
+
+
+def test_candidate_rebuilds_are_counted():
+    from trtm_bench.cloth.templates import square
+
+    t = square()
+    ep = fold_episode(t)
+    on = ClothSimulator(t).run(ep.initial_vertices[None], ep.trajectory)
+    off = ClothSimulator(t, step=StepParams(self_collision=False)).run(ep.initial_vertices[None], ep.trajectory)
+    assert 1 <= on.rebuilds[0] <= on.frames[0]
+    assert off.rebuilds[0] == 0

@@ -433,11 +433,12 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
               damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
               table_z, self_collision, settle_dist, settle_window, strain_limit,
-              out_frames, out_status, out_contacts):
+              out_frames, out_status, out_contacts, out_builds):
     """Simulate every cloth of the batch through its gripper programme, in place.
 
     Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
-    grip_verts `[B, G, K]`; out_frames, out_status, out_contacts `[B]`.
+    grip_verts `[B, G, K]`; out_frames, out_status, out_contacts, out_builds `[B]` (out_builds: how
+    often the self-collision candidate list was rebuilt).
     """
     n_batch = x_all.shape[0]
     n_v = x_all.shape[1]
@@ -654,3 +655,4 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         out_frames[b] = frame
         out_status[b] = status
         out_contacts[b] = contacts
+        out_builds[b] = n_builds

@@ -35,7 +35,9 @@ STATUS_NAMES = {_kernels.STATUS_OK: "ok", _kernels.STATUS_NONFINITE: "non-finite
 class SimResult:
     """What a batch of episodes ended in.
 
-    Shapes: vertices, velocities `[B, V, 3]` (m, m/s); frames, status, max_contacts `[B]`.
+    Shapes: vertices, velocities `[B, V, 3]` (m, m/s); frames, status, max_contacts `[B]`;
+    rebuilds `[B]`: how often the self-collision candidate list was rebuilt (the compiled kernel
+    only; None from the torch path).
     """
 
     vertices: np.ndarray
@@ -43,6 +45,7 @@ class SimResult:
     frames: np.ndarray
     status: np.ndarray
     max_contacts: np.ndarray
+    rebuilds: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -154,6 +157,7 @@ class ClothSimulator:
         frames = np.zeros(b, dtype=np.int64)
         status = np.zeros(b, dtype=np.int64)
         contacts = np.zeros(b, dtype=np.int64)
+        builds = np.zeros(b, dtype=np.int64)
         p, t, s = self.params, self.template, self.step
         k = self.spring_constants()
         dx, dy = t.spacing
@@ -166,5 +170,5 @@ class ClothSimulator:
             p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
             p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
             bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
-            frames, status, contacts)
-        return SimResult(x, v, frames, status, contacts)
+            frames, status, contacts, builds)
+        return SimResult(x, v, frames, status, contacts, builds)
