@@ -96,8 +96,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_ablation(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from trtm_bench.bench.model import CONFIGS
     from trtm_bench.model.ablation import REFERENCE, run
     from trtm_bench.model.train import TrainConfig
@@ -108,7 +106,7 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     out = args.out or f"data/models/ablation/{variant}"
     result = args.result or f"data/eval/{variant}.json"
     record = run(variant, out, result, data=args.data, reference=args.reference,
-                 model_cfg=dataclasses.replace(CONFIGS[args.profile]), train_cfg=cfg, release=args.release,
+                 model_cfg=CONFIGS[args.profile], train_cfg=cfg, release=args.release,
                  labels=args.labels, tune_cfg=TuneConfig(steps=args.tune_steps, seed=args.seed),
                  tune_epochs=args.tune_epochs, eval_limit=args.limit)
     for name, src in record["sources"].items():

@@ -55,18 +55,28 @@ import re
 import shutil
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from trtm_bench.cloth.templates import KEYPOINT_NAMES, TEMPLATES, ClothTemplate, get_template
+from trtm_bench.cloth.templates import (
+    KEYPOINT_NAMES,
+    TEMPLATES,
+    ClothTemplate,
+    get_template,
+)
 from trtm_bench.data import schema
 from trtm_bench.data.shards import DataError
 from trtm_bench.io import atomic_write_json
 from trtm_bench.render.depth import BACKGROUND, DepthEncoding
-from trtm_bench.render.registration import AUTHORS_CAMERA_HEIGHT_EDGES, CLOTH_TO_IMAGE, Registration
+from trtm_bench.render.registration import (
+    AUTHORS_CAMERA_HEIGHT_EDGES,
+    Registration,
+    registered_view,
+)
 
 FORMATS = ("coco", "labelme", "cvat", "trtm")
 N_KEYPOINTS = len(KEYPOINT_NAMES)
@@ -640,9 +650,7 @@ def read_depth(path: str | Path) -> np.ndarray:
 def real_registration(template: ClothTemplate, image_px: int,
                       camera_height_edges: float | None = AUTHORS_CAMERA_HEIGHT_EDGES) -> Registration:
     """Return the camera of a registered real image: image-centred, longest edge = 2/3 of the side."""
-    pixel = template.longest_edge / (CLOTH_TO_IMAGE * image_px)
-    height = math.inf if camera_height_edges is None else camera_height_edges * template.longest_edge
-    return Registration(np.zeros(2), pixel, image_px, height)
+    return registered_view(template, image_px, camera_height_edges)
 
 
 def lift_keypoints(xy: np.ndarray, visible: np.ndarray, depth_u8: np.ndarray, registration: Registration,

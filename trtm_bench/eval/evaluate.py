@@ -21,10 +21,10 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -40,9 +40,17 @@ from trtm_bench.data.release import NATIVE_SIZE, load_trtm_release
 from trtm_bench.data.shards import DataError
 from trtm_bench.eval import metrics as M
 from trtm_bench.eval.bootstrap import CONFIDENCE, N_RESAMPLES, bootstrap_mean
-from trtm_bench.render.depth import DEFAULT_ENCODING, DepthEncoding, get_encoding, render_heights
-from trtm_bench.render.registration import (AUTHORS_CAMERA_HEIGHT_EDGES, CLOTH_TO_IMAGE, Registration,
-                                            template_unit_m)
+from trtm_bench.render.depth import (
+    DEFAULT_ENCODING,
+    DepthEncoding,
+    back_project,
+    render_heights,
+)
+from trtm_bench.render.registration import (
+    Registration,
+    registered_view,
+    template_unit_m,
+)
 from trtm_bench.render.visibility import visibility
 
 log = logging.getLogger(__name__)
@@ -137,22 +145,12 @@ def load_model(checkpoint: str | Path):
     return model, cfg, record
 
 
-def _camera(template: ClothTemplate, image_px: int) -> tuple[float, float]:
-    """Pixel side on the table (m) and camera height (m) of the registered view of a cloth."""
-    return (template.longest_edge / (CLOTH_TO_IMAGE * image_px),
-            AUTHORS_CAMERA_HEIGHT_EDGES * template.longest_edge)
-
-
 def observed_points(depth_u8: np.ndarray, pixel: float, camera_height: float,
                     encoding: DepthEncoding | str = DEFAULT_ENCODING) -> np.ndarray:
     """Returns the back-projected cloth pixels of an 8-bit depth image, metres in the image-centred
-    frame: `[N, 3]` (pixel centres at their decoded height; the simulated images' quantised
-    encoding by default, `data.labels.REAL_DEPTH_ENCODING` for real images)."""
-    heights = get_encoding(encoding).decode(depth_u8)
-    rows, cols = np.nonzero(np.isfinite(heights))
-    reg = Registration(np.zeros(2), pixel, depth_u8.shape[-1], camera_height)
-    rowcol = np.stack([rows + 0.5, cols + 0.5], axis=-1)
-    return reg.pixel_to_world(rowcol, np.maximum(heights[rows, cols], 0.0))
+    frame: `[N, 3]` (`render.depth.back_project`; the simulated images' quantised encoding by
+    default, `data.labels.REAL_DEPTH_ENCODING` for real images)."""
+    return back_project(depth_u8, Registration(np.zeros(2), pixel, depth_u8.shape[-1], camera_height), encoding)
 
 
 def predicted_silhouette(pred_m: np.ndarray, faces: np.ndarray, pixel: float, image_px: int,
@@ -201,7 +199,8 @@ def _release_batches(ds, source: Source, split: str, batch_size: int,
     for batch in DataLoader(ds, batch_size=batch_size, collate_fn=collate):
         depth = batch[schema.DEPTH_U8].numpy()
         n, size = depth.shape[0], depth.shape[-1]
-        pixel, height = _camera(cloth, size)
+        view = registered_view(cloth, size)
+        pixel, height = view.pixel, view.camera_height
         idx = [int(i) for i in batch[schema.SAMPLE_INDEX]]
         b = _Batch(ids=[f"{source.cloth}/{source.kind}/{split}/{i:06d}" for i in idx], depth_u8=depth,
                    silhouette=batch[schema.SILHOUETTE].numpy(), pixel=np.full(n, pixel),

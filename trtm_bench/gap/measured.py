@@ -82,8 +82,8 @@ from trtm_bench.data.shards import DataError
 from trtm_bench.render.depth import DepthEncoding, get_encoding
 from trtm_bench.render.registration import (
     AUTHORS_CAMERA_HEIGHT_EDGES,
-    CLOTH_TO_IMAGE,
     Registration,
+    registered_view,
 )
 
 FORMAT = "trtm-bench-measured"
@@ -151,8 +151,7 @@ class MeasuredSet:
     def registration(self, image_px: int | None = None) -> Registration:
         """The paper's registered camera for this cloth (unpaired images): centred, 2:3 scale."""
         px = image_px or self.image_px
-        pixel = self.template.longest_edge / (CLOTH_TO_IMAGE * px)
-        return Registration(np.zeros(2), pixel, px, self.camera_height_m)
+        return registered_view(self.template, px, self.camera_height_m / self.template.longest_edge)
 
 
 def _fail(path: Path | str, field_name: str, expected: str, got: Any = None) -> DataError:

@@ -118,7 +118,7 @@ def prepare(variant: Variant, out: str | Path, *, data: str | Path, reference: s
 
 def describe(variant: Variant, tune_cfg: TuneConfig, tune_epochs: int) -> dict[str, Any]:
     """What a variant changed, for its evaluation record."""
-    record: dict[str, Any] = {"key": variant.key, "label": variant.label, **dataclasses.asdict(variant)}
+    record: dict[str, Any] = dataclasses.asdict(variant)
     if variant.tune:
         record["tuning"] = {"config": dataclasses.asdict(tune_cfg),
                             "epochs": tune_epochs if variant.tune == "training" else None,

@@ -10,13 +10,8 @@ import torch.nn.functional as F
 
 from trtm_bench.cloth.templates import ClothTemplate, square
 from trtm_bench.model.symmetry import reindex_to_closest_rotation
-from trtm_bench.render.depth import get_encoding
-from trtm_bench.render.raster import TopView, height_map
-from trtm_bench.render.registration import (
-    AUTHORS_CAMERA_HEIGHT_EDGES,
-    CLOTH_TO_IMAGE,
-    template_unit_m,
-)
+from trtm_bench.render.depth import get_encoding, render_heights
+from trtm_bench.render.registration import registered_view, template_unit_m
 
 
 def rotate_images(images: torch.Tensor, angle: float) -> torch.Tensor:
@@ -44,25 +39,15 @@ def rotate_meshes(vertices: torch.Tensor, angle: float) -> torch.Tensor:
 
 
 def render_observation(vertices_tu: torch.Tensor, image_size: int, template: ClothTemplate) -> tuple[torch.Tensor, torch.Tensor]:
-    """The registered 8-bit depth image (as values / 255) and silhouette of meshes in template units.
-
-    Rendered by the compiled z-buffer (`render.raster.height_map`) through the registration's pinhole:
-    each vertex is warped (x, y scaled by D / (D - z), key 1 / (D - z)) so that the orthographic
-    rasteriser images the pinhole camera, as `Registration.to_raster` does.
+    """The registered 8-bit depth image (as values / 255) and silhouette of meshes in template units,
+    rendered by the compiled z-buffer through the registered camera (`render.depth.render_heights`).
 
     Shapes: `[B, V, 3]` -> depth `[B, S, S]`, silhouette `[B, S, S]`.
     """
-    unit = template_unit_m(template)
-    pixel = template.longest_edge / (CLOTH_TO_IMAGE * image_size)
-    height = AUTHORS_CAMERA_HEIGHT_EDGES * template.longest_edge
-    v = vertices_tu.detach().double().cpu().numpy() * unit
-    mag = height / (height - v[..., 2])
-    warped = np.stack([v[..., 0] * mag, v[..., 1] * mag, 1.0 / (height - v[..., 2])], axis=-1)
-    key = height_map(np.ascontiguousarray(warped), np.asarray(template.faces), TopView(image_size, image_size, pixel))
-    covered = np.isfinite(key)
-    h = np.where(covered, height - 1.0 / np.where(covered, key, 1.0), -np.inf)
+    v = vertices_tu.detach().double().cpu().numpy() * template_unit_m(template)
+    h = render_heights(v, np.asarray(template.faces), registered_view(template, image_size))
     depth = get_encoding().encode(h)
-    return torch.from_numpy(depth.astype(np.float32) / 255.0), torch.from_numpy(covered.astype(np.float32))
+    return torch.from_numpy(depth.astype(np.float32) / 255.0), torch.from_numpy(np.isfinite(h).astype(np.float32))
 
 
 @torch.no_grad()

@@ -22,12 +22,8 @@ from tqdm import tqdm
 
 from trtm_bench.cloth.templates import ClothTemplate, square
 from trtm_bench.model.losses import chamfer_loss, edge_length_loss, silhouette_loss
-from trtm_bench.render.depth import get_encoding
-from trtm_bench.render.registration import (
-    AUTHORS_CAMERA_HEIGHT_EDGES,
-    CLOTH_TO_IMAGE,
-    template_unit_m,
-)
+from trtm_bench.render.depth import back_project
+from trtm_bench.render.registration import registered_view, template_unit_m
 
 
 @dataclass(frozen=True)
@@ -65,11 +61,6 @@ class Observation:
     mask: torch.Tensor
 
 
-def _camera(template: ClothTemplate, image_size: int) -> tuple[float, float]:
-    pixel = template.longest_edge / (CLOTH_TO_IMAGE * image_size)
-    return pixel, AUTHORS_CAMERA_HEIGHT_EDGES * template.longest_edge
-
-
 def observe(images: torch.Tensor, template: ClothTemplate | None = None, image_size: int = 64,
             max_points: int = 1024, seed: int = 0, encoding: str = "authors_simu") -> Observation:
     """Silhouettes and back-projected depth points of registered 8-bit depth images.
@@ -77,24 +68,17 @@ def observe(images: torch.Tensor, template: ClothTemplate | None = None, image_s
     Shapes: images `[B, 1, S, S]` (pixel values / 255, background 1.0) -> Observation.
     """
     template = template or square()
-    enc = get_encoding(encoding)
     unit = template_unit_m(template)
     values = images[:, 0].double().cpu().numpy() * 255.0
     size = values.shape[-1]
-    pixel, height = _camera(template, size)
+    view = registered_view(template, size)
     rng = np.random.default_rng(seed)
     clouds = []
     for v in values:
-        z = enc.decode(v)                                  # metres, nan off the cloth
-        rows, cols = np.nonzero(np.isfinite(z))
-        if len(rows) > max_points:
-            keep = np.sort(rng.choice(len(rows), max_points, replace=False))
-            rows, cols = rows[keep], cols[keep]
-        h = z[rows, cols]
-        mag = height / (height - h)
-        x = (cols + 0.5 - size / 2) * pixel / mag
-        y = -(rows + 0.5 - size / 2) * pixel / mag
-        clouds.append(np.stack([x, y, h], axis=-1) / unit)
+        pts = back_project(v, view, encoding)
+        if len(pts) > max_points:
+            pts = pts[np.sort(rng.choice(len(pts), max_points, replace=False))]
+        clouds.append(pts / unit)
     n = max(1, max(len(c) for c in clouds))
     points = torch.zeros(len(clouds), n, 3, dtype=torch.float32)
     mask = torch.zeros(len(clouds), n, dtype=torch.bool)
@@ -113,7 +97,8 @@ def pixel_losses(pred: torch.Tensor, obs: Observation, template: ClothTemplate, 
     Shapes: pred `[B, V, 3]` template units -> scalar, {name: scalar}.
     """
     unit = template_unit_m(template)
-    pixel, height = _camera(template, cfg.image_size)
+    view = registered_view(template, cfg.image_size)
+    pixel, height = view.pixel, view.camera_height
     faces = torch.as_tensor(template.faces)
     rest = torch.as_tensor(template.vertices_rest / unit, dtype=pred.dtype)
     sigma = cfg.sigma_cells * min(template.spacing) / pixel

@@ -179,3 +179,16 @@ def render_depth(vertices_w: np.ndarray, faces: np.ndarray, registration: Regist
     Shapes: vertices_w `[B, V, 3]` or `[V, 3]` -> `[B, H, W]` or `[H, W]` uint8.
     """
     return depth_image(render_heights(vertices_w, faces, registration), encoding)
+
+
+def back_project(depth_u8: np.ndarray, registration: Registration,
+                 encoding: str | DepthEncoding = DEFAULT_ENCODING) -> np.ndarray:
+    """The cloth pixels of an 8-bit depth image as points: each pixel centre at its decoded height
+    (clamped at the table), through `registration`'s camera.
+
+    Shapes: depth_u8 `[S, S]` -> `[N, 3]` metres in the registration's frame.
+    """
+    heights = get_encoding(encoding).decode(depth_u8)
+    rows, cols = np.nonzero(np.isfinite(heights))
+    rowcol = np.stack([rows + 0.5, cols + 0.5], axis=-1)
+    return registration.pixel_to_world(rowcol, np.maximum(heights[rows, cols], 0.0))

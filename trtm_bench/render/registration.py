@@ -241,6 +241,16 @@ class Registration:
         return np.where(covered, self.camera_height - 1.0 / safe, -np.inf)
 
 
+def registered_view(template: ClothTemplate, image_px: int,
+                    camera_height_edges: float | None = AUTHORS_CAMERA_HEIGHT_EDGES) -> Registration:
+    """The registered camera of an image of `template` (Sec. III-A): image-centred, the longest
+    canonical edge 2/3 of the image side, a pinhole `camera_height_edges` longest edges above the
+    table (None: orthographic). The frame every model prediction and measured image shares."""
+    pixel = template.longest_edge / (CLOTH_TO_IMAGE * image_px)
+    height = math.inf if camera_height_edges is None else camera_height_edges * template.longest_edge
+    return Registration(np.zeros(2), pixel, int(image_px), height)
+
+
 def _silhouette_moments(vertices_f: np.ndarray, faces: np.ndarray, reg: Registration,
                         canvas_px: int) -> tuple[np.ndarray, np.ndarray]:
     """Return the mean (row, col) pixel index of each sample's footprint and its pixel count.
