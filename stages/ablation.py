@@ -12,7 +12,7 @@ import yaml
 from trtm_bench.bench.model import CONFIGS
 from trtm_bench.io import atomic_write_json
 from trtm_bench.model.ablation import VARIANTS, run
-from trtm_bench.model.train import TrainConfig
+from trtm_bench.model.train import train_config_from_params
 from trtm_bench.model.tune import TuneConfig
 
 
@@ -25,13 +25,10 @@ def main() -> None:
     with open(args.params) as fh:
         params = yaml.safe_load(fh)
     try:
-        base, tr, ab, ev = params["base"], params["train"], params["ablation"], params["evaluate"]
+        base, ab, ev = params["base"], params["ablation"], params["evaluate"]
         profile = params["profiles"][base["profile"]]
         model_cfg = CONFIGS[profile["model"]]
-        train_cfg = TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]),
-                                lr=float(tr["lr"]), lr_decay_every=int(tr["lr_decay_every"]),
-                                keypoint_weight=float(tr["keypoint_weight"]), seed=int(base["seed"]),
-                                augment=bool(tr["augment"]), noise=tr.get("noise"))
+        train_cfg = train_config_from_params(params)
         tune_cfg = TuneConfig(steps=int(profile["tune_steps"]), image_size=int(ab["tune_image_size"]),
                               seed=int(base["seed"]))
         tune_epochs = int(profile["tune_epochs"])

@@ -9,7 +9,7 @@ from pathlib import Path
 import yaml
 
 from trtm_bench.bench.model import CONFIGS
-from trtm_bench.model.train import TrainConfig, train
+from trtm_bench.model.train import train, train_config_from_params
 
 
 def main() -> None:
@@ -17,14 +17,12 @@ def main() -> None:
     with open("params.yaml") as fh:
         params = yaml.safe_load(fh)
     try:
-        base, tr = params["base"], params["train"]
-        profile = params["profiles"][base["profile"]]
+        profile = params["profiles"][params["base"]["profile"]]
         model_cfg = CONFIGS[profile["model"]]
-    except (KeyError, TypeError) as exc:
-        raise SystemExit(f"params.yaml: missing field {exc} (expected base.profile, profiles.<name>.model, train)")
-    cfg = TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]), lr=float(tr["lr"]),
-                      lr_decay_every=int(tr["lr_decay_every"]), keypoint_weight=float(tr["keypoint_weight"]),
-                      seed=int(base["seed"]), augment=bool(tr["augment"]), noise=tr.get("noise"))
+        cfg = train_config_from_params(params)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SystemExit(f"params.yaml: missing or bad field {exc} (expected base.profile, "
+                         "profiles.<name>.{model,epochs,train_batch}, train)") from None
     out = Path("data/models/reconstruction")
     train("data/synthetic", out, model_cfg, cfg)
     Path("reports").mkdir(exist_ok=True)

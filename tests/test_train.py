@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -138,3 +139,22 @@ def test_a_run_on_other_data_starts_afresh(tiny_set, tmp_path):
               progress=False)
     rows = (tmp_path / "history.csv").read_text().splitlines()
     assert m["epoch"] == 1 and len(rows) == 3 and rows[1] != first[1]
+
+
+def test_profile_lr_overrides_the_train_section():
+    import yaml
+
+    from trtm_bench.model.train import train_config_from_params
+
+    with open(Path(__file__).resolve().parents[1] / "params.yaml") as fh:
+        params = yaml.safe_load(fh)
+    params["base"]["profile"] = "cpu"
+    params["profiles"]["cpu"].update(lr=3e-3, lr_decay_every=7)
+    cfg = train_config_from_params(params)
+    assert (cfg.lr, cfg.lr_decay_every, cfg.epochs) == (3e-3, 7, params["profiles"]["cpu"]["epochs"])
+    params["base"]["profile"] = "paper"  # no override: the train section's
+    cfg = train_config_from_params(params)
+    assert (cfg.lr, cfg.lr_decay_every) == (params["train"]["lr"], params["train"]["lr_decay_every"])
+    del params["train"]["keypoint_weight"]
+    with pytest.raises(KeyError):
+        train_config_from_params(params)

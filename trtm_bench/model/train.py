@@ -51,6 +51,21 @@ class TrainConfig:
     noise: str | None = "two_scale"
 
 
+def train_config_from_params(params: dict[str, Any]) -> TrainConfig:
+    """The `TrainConfig` of a parsed params.yaml: the active profile's epochs/batch (and lr /
+    lr_decay_every where the profile gives them) over the `train` section.
+
+    Raises KeyError, TypeError or ValueError for a missing or malformed field.
+    """
+    base, tr = params["base"], params["train"]
+    profile = params["profiles"][base["profile"]]
+    return TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]),
+                       lr=float(profile.get("lr", tr["lr"])),
+                       lr_decay_every=int(profile.get("lr_decay_every", tr["lr_decay_every"])),
+                       keypoint_weight=float(tr["keypoint_weight"]), seed=int(base["seed"]),
+                       augment=bool(tr["augment"]), noise=tr.get("noise"))
+
+
 class CheckpointError(ValueError):
     """A checkpoint file is unreadable, truncated or from another model config."""
 
