@@ -233,3 +233,33 @@ stages:
           cache: false
       - reports/gap/gap_ranking.png:
           cache: false
+  gap_downstream:
+    # does a reconstruction model trained on the extended simulation explain the measured images better?
+    cmd: python stages/gap_downstream.py
+    deps:
+      - stages/gap_downstream.py
+      - trtm_bench/gap
+      - trtm_bench/model
+      - trtm_bench/eval
+      - trtm_bench/cloth
+      - trtm_bench/render
+      - trtm_bench/data
+      - reports/gap/extension.yaml
+      - data/models/reconstruction
+    params:
+      - base
+      - profiles
+      - train
+      - generate.image_size
+      - evaluate.release
+      - gap.out
+      - gap.downstream
+    outs:
+      # persist: a rerun reuses verified shards and resumes the fine-tuning
+      - data/gap/downstream:
+          persist: true
+      - reports/gap/downstream.md:
+          cache: false
+    metrics:
+      - reports/gap/downstream.json:
+          cache: false

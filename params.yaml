@@ -19,6 +19,8 @@ profiles:
 generate:
   template: template_square
   cloth_params: null    # null: the registered defaults; or a YAML file of ClothParams fields
+  extension: null       # or an extension.yaml of the gap stage (cloth + gripper slip + sensor calibration),
+                        # e.g. reports/gap/extension.yaml; not together with cloth_params
   device: cpu
   image_size: 224       # registered top-view images (the authors' network input size)
 
@@ -82,3 +84,9 @@ gap:
   n_sim: 12                         # simulated cloths compared with the measured distribution
   image_px: 180
   device: cpu
+  # the fitted extension's gain downstream: the reference model fine-tuned on `counts` samples per tier
+  # of the original and of the extended simulator for `epochs`, scored on the measured images
+  downstream:
+    counts: {smoke: 4, cpu: 200, paper: 2000}
+    epochs: {smoke: 1, cpu: 3, paper: 5}
+    sources: [T_real]

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import yaml
 
-from trtm_bench.cloth.params import ClothParams
 from trtm_bench.data.generate import generate_tier
+from trtm_bench.gap.extend import generation_model
 
 
 def main() -> None:
@@ -26,10 +26,13 @@ def main() -> None:
         profile = params["profiles"][base["profile"]]
     except (KeyError, TypeError) as exc:
         raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, generate)")
-    cloth = ClothParams.load(gen["cloth_params"]) if gen.get("cloth_params") else ClothParams()
+    try:
+        model = generation_model(gen.get("cloth_params"), gen.get("extension"))
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"{args.params}: generate.cloth_params / generate.extension: {exc}") from None
     generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),
                   seed=int(base["seed"]), shard_size=int(profile["shard_size"]), batch=int(profile["batch"]),
-                  template=gen.get("template", "template_square"), params=cloth, device=gen.get("device", "cpu"),
+                  template=gen.get("template", "template_square"), **model, device=gen.get("device", "cpu"),
                   image_size=int(gen.get("image_size", 224)))
 
 

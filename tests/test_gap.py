@@ -293,3 +293,20 @@ def test_sweep_confusion_matrix_and_false_positive_rate():
     print(rig.format_table(report))
     assert report["false_positive_rate"] <= 0.05
     assert report["first_correct"] >= 0.9
+
+
+def test_a_written_extension_is_the_model_generation_simulates(tmp_path):
+    from trtm_bench.cloth.params import ClothParams
+    from trtm_bench.gap.extend import generation_model, write_extension
+    from trtm_bench.gap.forward import ModelSpec
+    from trtm_bench.render.sensor import Calibration
+
+    spec = ModelSpec(ClothParams(thickness=0.008), slip=0.12, depth_scale=-0.05, depth_offset_m=0.002, tilt_y=0.01)
+    paths = write_extension(tmp_path, spec, ["thickness", "gripper_slip"])
+    model = generation_model(extension=paths["extension"])
+    assert model["params"].thickness == 0.008 and model["slip"] == 0.12
+    assert model["calibration"] == Calibration(scale=-0.05, offset_m=0.002, tilt_x=0.0, tilt_y=0.01)
+    assert generation_model(cloth_params=paths["cloth_params"])["params"].thickness == 0.008
+    assert generation_model() == {"params": ClothParams(), "slip": 0.0, "calibration": Calibration()}
+    with pytest.raises(ValueError, match="give one"):
+        generation_model(paths["cloth_params"], paths["extension"])

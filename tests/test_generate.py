@@ -115,3 +115,33 @@ def test_sample_grid_writes_a_png(tmp_path):
                   image_size=32)
     out = sample_grid(tmp_path, tmp_path / "grid.png", per_tier=3)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_extension_slips_the_grippers_and_calibrates_the_sensor(tmp_path):
+    from trtm_bench.render.sensor import Calibration
+
+    plain = _small(tmp_path / "plain", count=2)
+    cal = Calibration(scale=0.1, offset_m=0.004, tilt_x=0.02)
+    extended = _small(tmp_path / "ext", count=2, calibration=cal)
+    slipped = _small(tmp_path / "slip", count=2, slip=0.3)
+    # A perfect gripper and sensor leave the config (and so existing data) as it was.
+    assert _small(tmp_path / "same", count=2, slip=0.0, calibration=Calibration())["config_sha256"] == plain["config_sha256"]
+    assert extended["sensor_calibration"] == {"scale": 0.1, "offset_m": 0.004, "tilt_x": 0.02, "tilt_y": 0.0}
+    assert slipped["gripper_slip"] == 0.3
+    assert len({plain["config_sha256"], extended["config_sha256"], slipped["config_sha256"]}) == 3
+    a, b = read_shard(tmp_path / "plain" / shard_name(0)), read_shard(tmp_path / "ext" / shard_name(0))
+    # Same cloth, same silhouette; heights are what the calibrated sensor reports, computed here
+    # from the pixel grid directly.
+    np.testing.assert_array_equal(a[schema.VERTICES], b[schema.VERTICES])
+    np.testing.assert_array_equal(a[schema.SILHOUETTE], b[schema.SILHOUETTE])
+    sil = a[schema.SILHOUETTE]
+    n = sil.shape[-1]
+    x = (np.arange(n) + 0.5 - n / 2) * a[schema.CAMERA][:, 2][:, None, None]
+    expect = 1.1 * a[schema.HEIGHT].astype(np.float64) + 0.004 + 0.02 * x
+    np.testing.assert_allclose(b[schema.HEIGHT][sil].astype(np.float64), expect[sil], atol=2e-5, rtol=2e-3)
+    # A slipping pinch drags the cloth a shorter way.
+    c = read_shard(tmp_path / "slip" / shard_name(0))
+    moved = np.linalg.norm(a[schema.VERTICES].mean(1) - c[schema.VERTICES].mean(1), axis=-1)
+    assert (moved > 1e-3).all()
+    with pytest.raises(ValueError, match="slip"):
+        _small(tmp_path / "bad", count=1, slip=1.0)

@@ -52,12 +52,12 @@ def _job(text: str) -> tuple[int, int]:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from trtm_bench.cloth.params import ClothParams
     from trtm_bench.data.generate import generate_tier
+    from trtm_bench.gap.extend import generation_model
 
-    params = ClothParams.load(args.cloth_params) if args.cloth_params else ClothParams()
+    model = generation_model(args.cloth_params, args.extension)
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
-                             batch=args.batch, template=args.template, params=params, job=args.shard,
+                             batch=args.batch, template=args.template, **model, job=args.shard,
                              device=args.device, executor=args.executor, ray_address=args.ray_address,
                              ray_workers=args.ray_workers, image_size=args.image_size)
     print(f"{args.out}: {manifest['samples']} samples in {len(manifest['shards'])} shards")
@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--batch", type=int, default=32, help="cloths simulated together")
     gen.add_argument("--template", default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
+    gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
+                                         "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu")
     gen.add_argument("--image-size", type=int, default=224, help="side of the registered depth images, px")
     gen.add_argument("--executor", choices=("local", "ray"), default="local",

@@ -77,8 +77,12 @@ def _stages(tier: str) -> list[Callable]:
     raise ValueError(f"unknown tier {tier!r}; expected one of {TIERS}")
 
 
-def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts: int = 5) -> TierBatch:
+def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts: int = 5,
+                  slip: float = 0.0) -> TierBatch:
     """Simulate one tier for every seed, redrawing broken cloths with a new draw of the same seed.
+
+    `slip`: the grippers' pinch loses this fraction of their displacement
+    (`GripperTrajectory.slipped`; a fitted gripper extension of the gap analysis), 0 for none.
 
     Draw a of seed s uses `numpy.random.default_rng([s, a])`, so results depend only on the seed,
     never on the batch they ran in. A seed still broken after `max_attempts` raises.
@@ -101,7 +105,7 @@ def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts
             for i in todo:
                 traj, p = stage(state[i], sim.template, rngs[i], sim.params)
                 trajs.append(traj); params[i].append(p)
-            result = sim.run(np.stack([state[i] for i in todo]), GripperTrajectory.stack(trajs))
+            result = sim.run(np.stack([state[i] for i in todo]), GripperTrajectory.stack(trajs).slipped(slip))
             for k, i in enumerate(todo):
                 state[i] = result.vertices[k]
         reasons = health_reasons(result, sim.template.faces, sim.template, sim.params.table_height)

@@ -55,6 +55,17 @@ class GripperTrajectory:
         if not np.isfinite(self.positions).all():
             raise ValueError("GripperTrajectory.positions: expected finite values")
 
+    def slipped(self, slip: float) -> GripperTrajectory:
+        """These programmes with a slipping pinch: grasped vertices follow (1 - slip) of each
+        gripper's displacement from its first frame (slip 0: a perfect grasp, self returned)."""
+        if not 0.0 <= slip < 1.0:
+            raise ValueError(f"GripperTrajectory.slipped: expected 0 <= slip < 1, got {slip!r}")
+        if slip == 0.0:
+            return self
+        start = self.positions[:, :, :1]
+        return GripperTrajectory(start + (1.0 - slip) * (self.positions - start), self.active, self.vertices,
+                                 self.frame_dt, self.settle_frames, self.lengths)
+
     @property
     def batch_size(self) -> int:
         return self.positions.shape[0]

@@ -22,6 +22,7 @@ from trtm_bench.data import schema
 from trtm_bench.data.shards import shard_name, verify_shard, write_manifest, write_shard
 from trtm_bench.render.depth import depth_image, render_heights, silhouette
 from trtm_bench.render.registration import register
+from trtm_bench.render.sensor import Calibration, pixel_xy
 from trtm_bench.render.visibility import visibility
 
 log = logging.getLogger(__name__)
@@ -33,15 +34,20 @@ def sample_seed(base_seed: int, tier: str, index: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
-def observe(vertices: np.ndarray, template, image_size: int) -> dict[str, np.ndarray]:
+def observe(vertices: np.ndarray, template, image_size: int,
+            calibration: Calibration | None = None) -> dict[str, np.ndarray]:
     """The registered top-view observation of each mesh: heights, 8-bit depth, silhouette, camera
-    and vertex visibility (the per-sample image fields of the schema).
+    and vertex visibility (the per-sample image fields of the schema). With a `calibration`, the
+    heights and depth are what that sensor reports on the cloth (the silhouette stays the true one).
 
     Shapes: vertices `[B, V, 3]` metres -> arrays with leading dimension B.
     """
     reg = register(vertices, template, image_size)
     heights = render_heights(vertices, template.faces, reg)
     sil = silhouette(heights)
+    if calibration is not None and not calibration.identity:
+        pixel = np.broadcast_to(np.asarray(reg.pixel, dtype=np.float64), (len(vertices),))
+        heights = np.where(sil, calibration.apply(heights, pixel_xy(pixel, image_size)), heights)
     camera = np.concatenate([np.asarray(reg.centre).reshape(-1, 2),
                              np.full((len(vertices), 1), reg.pixel),
                              np.full((len(vertices), 1), reg.camera_height)], axis=1)
@@ -69,6 +75,8 @@ class ShardSpec:
     device: str
     config_sha: str
     image_size: int = 224
+    slip: float = 0.0
+    calibration: Calibration | None = None
 
 
 def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> tuple[int, int]:
@@ -85,8 +93,8 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
     renders: dict[str, list[np.ndarray]] = {k: [] for k in (schema.HEIGHT, schema.DEPTH_U8, schema.SILHOUETTE,
                                                               schema.CAMERA, schema.VISIBLE)}
     for b0 in range(0, len(seeds), spec.batch):
-        res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch])
-        for key, value in observe(res.vertices, tmpl, spec.image_size).items():
+        res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch], slip=spec.slip)
+        for key, value in observe(res.vertices, tmpl, spec.image_size, spec.calibration).items():
             renders[key].append(value)
         verts.append(res.vertices.astype(np.float32))
         acts += [json.dumps(p) for p in res.params]
@@ -112,8 +120,14 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
                   batch: int = 32, template: str = "template_square", params: ClothParams | None = None,
                   step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
                   progress: bool = True, executor: str = "local", ray_address: str | None = None,
-                  ray_workers: int | None = None, image_size: int = 224) -> dict[str, Any]:
+                  ray_workers: int | None = None, image_size: int = 224, slip: float = 0.0,
+                  calibration: Calibration | None = None) -> dict[str, Any]:
     """Simulate `count` samples of `tier` into `out/shard-*.npz`; skips shards that already verify.
+
+    `slip` and `calibration` extend the model beyond the cloth `params` (a gap analysis's fitted
+    gripper and sensor layers, `gap.extend`): the grippers' pinch loses that fraction of their
+    displacement, and the stored heights/depth are what that sensor reports. Both are recorded in
+    the manifest (and change the shards' config) only when they differ from a perfect gripper/sensor.
 
     `job=(i, k)` makes this call produce only shards with index % k == i, so k independent jobs
     share the work; each writes the manifest of the shards that exist when it finishes.
@@ -137,9 +151,18 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
             "count": int(count), "seed": int(seed), "shard_size": int(shard_size), "image_size": int(image_size),
             "cloth_params": params.to_dict(), "step_params": asdict(step),
             "units": {"vertices": "m", "frame": "world, z up, table at cloth_params.table_height"}}
+    if not 0.0 <= slip < 1.0:
+        raise ValueError(f"slip: expected 0 <= slip < 1, got {slip!r}")
+    extended = []
+    if slip != 0.0:
+        meta["gripper_slip"] = float(slip)
+        extended.append("gripper_slip")
+    if calibration is not None and not calibration.identity:
+        meta["sensor_calibration"] = asdict(calibration)
+        extended.append("sensor_calibration")
     # Shards made under other settings are stale; the sample count only moves the last shard.
     config = {k: meta[k] for k in ("version", "tier", "template", "seed", "shard_size", "image_size", "cloth_params",
-                                   "step_params")}
+                                   "step_params", *extended)}
     config_sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     n_shards = (count + shard_size - 1) // shard_size
     for stale in sorted(out.glob("shard-*.npz")):
@@ -160,7 +183,8 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     bar = tqdm(total=total, desc=f"generate {tier}", unit="sample", disable=not progress)
     start = time.perf_counter()
     rejected = 0
-    spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha, image_size)
+    spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha, image_size,
+                     float(slip), calibration)
     if executor == "local":
         for s in todo:
             n, r = make_shard(spec, s, out, on_batch=lambda k: bar.update(k))

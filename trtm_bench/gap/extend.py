@@ -7,8 +7,11 @@ Two files:
   params.yaml (the key `stages/generate.py` already reads) and ``dvc repro`` regenerates the data.
 - ``extension.yaml``: all three layers — ``cloth`` (as above), ``gripper`` (slip) and ``sensor``
   (depth scale/offset, tilt, and the depth-dependent noise in `render.sensor.DepthDependentNoise`'s
-  parameters: sigma = a_m + b_per_m2 (d - d0_m)^2 with d0_m = 0) — plus the named causes. The
-  sensor and gripper layers are not consumed by generation yet (see the report's proposal).
+  parameters: sigma = a_m + b_per_m2 (d - d0_m)^2 with d0_m = 0) — plus the named causes.
+  Generation takes the whole file as ``generate.extension`` in params.yaml (or ``trtm-bench
+  generate --extension``, `generation_model`): the cloth layer's parameters, the gripper's slip
+  and the sensor's calibration (its depths are what that sensor reports). The noise layer is a
+  training-time augmentation (``train.noise``), not part of the stored data.
 """
 
 from __future__ import annotations
@@ -66,3 +69,20 @@ def load_extension(path: str | Path) -> ModelSpec:
                          float(sensor.get("tilt_y", 0.0)), float(noise.get("b_per_m2", 0.0)))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: gripper/sensor fields must be numbers ({exc})") from None
+
+
+def generation_model(cloth_params: str | Path | None = None, extension: str | Path | None = None
+                     ) -> dict[str, Any]:
+    """The model `data.generate.generate_tier` simulates: keyword arguments `params`, `slip` and
+    `calibration`, from a ClothParams YAML, an ``extension.yaml``, or neither (the defaults).
+    Giving both is an error: the extension carries its own cloth layer."""
+    from trtm_bench.render.sensor import Calibration
+
+    if cloth_params and extension:
+        raise ValueError(f"cloth_params ({cloth_params}) and extension ({extension}): give one, the extension "
+                         "carries its own cloth parameters")
+    if extension:
+        spec = load_extension(extension)
+        return {"params": spec.params, "slip": spec.slip, "calibration": spec.calibration}
+    return {"params": ClothParams.load(cloth_params) if cloth_params else ClothParams(), "slip": 0.0,
+            "calibration": Calibration()}

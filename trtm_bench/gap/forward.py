@@ -34,6 +34,7 @@ from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.gap.measured import MeasuredEpisode, MeasuredSet
 from trtm_bench.render.depth import render_heights
 from trtm_bench.render.registration import Registration
+from trtm_bench.render.sensor import Calibration, pixel_xy
 
 # Outliers: a fraction OUTLIER_FRACTION of depth pixels (and keypoints) may be anything within
 # DEPTH_RANGE_M (KEYPOINT_RANGE_M per coordinate), so one chaotic episode or a flap landing a pixel
@@ -78,6 +79,11 @@ class ModelSpec:
         """What a simulation depends on (the sensor layer changes none of it)."""
         return tuple(sorted(self.params.to_dict().items())) + (("slip", round(self.slip, 12)),)
 
+    @property
+    def calibration(self) -> Calibration:
+        """The sensor layer's systematic part (noise aside)."""
+        return Calibration(self.depth_scale, self.depth_offset_m, self.tilt_x, self.tilt_y)
+
 
 @dataclass
 class Prediction:
@@ -88,16 +94,6 @@ class Prediction:
 
     vertices: np.ndarray
     tracks: list[np.ndarray]
-
-
-def slipped(trajectory: GripperTrajectory, slip: float) -> GripperTrajectory:
-    """Return programmes whose grasped vertices follow (1 - slip) of each gripper's displacement."""
-    if slip == 0.0:
-        return trajectory
-    pos = trajectory.positions
-    start = pos[:, :, :1]
-    return GripperTrajectory(start + (1.0 - slip) * (pos - start), trajectory.active, trajectory.vertices,
-                             trajectory.frame_dt, trajectory.settle_frames, trajectory.lengths)
 
 
 def _chunk(traj: GripperTrajectory, a: int, b: int) -> GripperTrajectory:
@@ -149,7 +145,7 @@ class EpisodeSimulator:
         if key in self.cache:
             return self.cache[key]
         sim = ClothSimulator(self.template, spec.params, self.step, device=self.device, settle_dist=0.0)
-        traj = slipped(self._traj, spec.slip)
+        traj = self._traj.slipped(spec.slip)
         n = len(self.episodes)
         stops = set(int(f) for f in self._ends)
         for e in self.episodes:
@@ -234,15 +230,12 @@ def render_predictions(vertices: np.ndarray, faces: np.ndarray, cameras: list, h
 
 
 def pixel_world_xy(cameras: list, image_px: int) -> np.ndarray:
-    """Table-plane x, y of every pixel centre relative to each image centre: `[N, H, W, 2]` m."""
-    rows, cols = np.meshgrid(np.arange(image_px) + 0.5, np.arange(image_px) + 0.5, indexing="ij")
+    """Table-plane x, y of every pixel centre relative to each image centre: `[N, H, W, 2]` m
+    (zeros for an episode without a camera)."""
     out = np.zeros((len(cameras), image_px, image_px, 2))
     for i, cam in enumerate(cameras):
-        if cam is None:
-            continue
-        half = image_px / 2.0
-        out[i, ..., 0] = (cols - half) * cam.pixel
-        out[i, ..., 1] = (half - rows) * cam.pixel
+        if cam is not None:
+            out[i] = pixel_xy(cam.pixel, image_px)
     return out
 
 
@@ -253,12 +246,11 @@ def camera_heights(cameras: list, default: float) -> np.ndarray:
 
 
 def sensor_heights(heights: np.ndarray, xy: np.ndarray, spec: ModelSpec) -> np.ndarray:
-    """Heights the modelled sensor reports for true heights: (1 + s) h + offset + tilt . xy.
+    """Heights the modelled sensor reports for true heights (`ModelSpec.calibration`).
 
     Shapes: heights `[N, H, W]`, xy `[N, H, W, 2]` -> `[N, H, W]` (-inf stays -inf).
     """
-    ramp = spec.tilt_x * xy[..., 0] + spec.tilt_y * xy[..., 1]
-    return np.where(np.isfinite(heights), (1.0 + spec.depth_scale) * heights + spec.depth_offset_m + ramp, -np.inf)
+    return spec.calibration.apply(heights, xy)
 
 
 @dataclass

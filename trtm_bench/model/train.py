@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import logging
@@ -110,21 +111,24 @@ def _augment(img: torch.Tensor, target: torch.Tensor, gen: torch.Generator) -> t
     return img, target @ rot.T
 
 
-def _resumable(train_cfg: TrainConfig, data_id: str | None = None) -> dict[str, Any]:
-    # Everything but the epoch count, and the data: a longer run may continue a shorter one on the
-    # same samples, nothing else may.
+def _resumable(train_cfg: TrainConfig, data_id: str | None = None, init_id: str | None = None) -> dict[str, Any]:
+    # Everything but the epoch count, the data and the starting weights: a longer run may continue a
+    # shorter one on the same samples from the same start, nothing else may.
     out = {k: v for k, v in asdict(train_cfg).items() if k != "epochs"}
     if data_id is not None:
         out["data"] = data_id
+    if init_id is not None:
+        out["init"] = init_id
     return out
 
 
 def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float, cfg: GNNConfig,
-                    train_cfg: TrainConfig | None = None, data_id: str | None = None) -> None:
+                    train_cfg: TrainConfig | None = None, data_id: str | None = None,
+                    init_id: str | None = None) -> None:
     """Write a checkpoint atomically (a killed run keeps the previous one)."""
     buf = io.BytesIO()
     torch.save({"version": CHECKPOINT_VERSION, "model_config": asdict(cfg), "epoch": epoch, "best_val": best,
-                "train_config": _resumable(train_cfg, data_id) if train_cfg else {},
+                "train_config": _resumable(train_cfg, data_id, init_id) if train_cfg else {},
                 "model": model.state_dict(), "optimizer": opt.state_dict()}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
@@ -163,9 +167,13 @@ def _write_outputs(out: Path, history: list[dict[str, float]], best: float, temp
 
 
 def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
-          train_cfg: TrainConfig = TrainConfig(), progress: bool = True, device: str = "cpu") -> dict[str, Any]:
+          train_cfg: TrainConfig = TrainConfig(), progress: bool = True, device: str = "cpu",
+          init: str | Path | None = None) -> dict[str, Any]:
     """Train on the `train` split of `data`, validate on `val`; writes `last.pt`, `best.pt`,
     `metrics.json` and `history.csv` under `out`, resuming from `last.pt` when it exists.
+
+    `init`: a checkpoint of the same model config whose weights a fresh run starts from (fine-tuning;
+    a fresh optimiser); None starts from the seeded initialisation.
 
     Under `torchrun` (WORLD_SIZE > 1) the processes split each global batch of
     `train_cfg.batch_size` samples, average gradients (DistributedDataParallel), share batch-norm
@@ -197,11 +205,17 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     last = out / "last.pt"
     ck = load_checkpoint(last, model_cfg) if last.exists() else None
     data_id = train_ds.fingerprint()
-    if ck is not None and ck.get("train_config") != _resumable(train_cfg, data_id):
+    init_ck, init_id = None, None
+    if init is not None:
+        init_ck = load_checkpoint(init, model_cfg)
+        init_id = hashlib.sha256(Path(init).read_bytes()).hexdigest()
+    if ck is not None and ck.get("train_config") != _resumable(train_cfg, data_id, init_id):
         if ctx.main:
-            log.warning("%s was trained with other settings or data (%s); starting afresh with %s", last,
-                        ck.get("train_config"), _resumable(train_cfg, data_id))
+            log.warning("%s was trained with other settings, data or start (%s); starting afresh with %s", last,
+                        ck.get("train_config"), _resumable(train_cfg, data_id, init_id))
         ck = None
+    if ck is None and init_ck is not None:
+        model.load_state_dict(init_ck["model"])
     if ck is not None:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
@@ -260,9 +274,9 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         if ctx.main:
             if val["val_vertex_l1"] < best:
                 save_checkpoint(out / "best.pt", model, opt, epoch, val["val_vertex_l1"], model_cfg, train_cfg,
-                                data_id)
+                                data_id, init_id)
             best = min(best, val["val_vertex_l1"])
-            save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg, data_id)
+            save_checkpoint(last, model, opt, epoch, best, model_cfg, train_cfg, data_id, init_id)
             _write_outputs(out, history, best, template)
         best = min(best, val["val_vertex_l1"])
         ctx.barrier()

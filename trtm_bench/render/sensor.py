@@ -190,6 +190,43 @@ class DepthDependentNoise(SensorNoise):
         return rng.standard_normal(size=np.shape(image)) * sigma
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """A depth sensor's systematic error, in metres: it reports the height h of a point at table
+    position (x, y) (from the image centre, x right, y up the image) as
+    (1 + scale) h + offset_m + tilt_x x + tilt_y y. The default is a perfect sensor.
+    """
+
+    scale: float = 0.0
+    offset_m: float = 0.0
+    tilt_x: float = 0.0
+    tilt_y: float = 0.0
+
+    @property
+    def identity(self) -> bool:
+        return self == Calibration()
+
+    def apply(self, heights: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Reported heights of true `heights` (-inf, the background, stays -inf).
+
+        Shapes: heights `[N, H, W]`, xy `[N, H, W, 2]` or broadcastable -> `[N, H, W]`.
+        """
+        ramp = self.tilt_x * xy[..., 0] + self.tilt_y * xy[..., 1]
+        return np.where(np.isfinite(heights), (1.0 + self.scale) * heights + self.offset_m + ramp, -np.inf)
+
+
+def pixel_xy(pixel_m: np.ndarray | float, image_px: int) -> np.ndarray:
+    """Table-plane x, y of every pixel centre from the image centre (x right, y up), m.
+
+    Shapes: pixel_m `[N]` (or a scalar) -> `[N, H, W, 2]` (`[H, W, 2]` for a scalar).
+    """
+    rows, cols = np.meshgrid(np.arange(image_px) + 0.5, np.arange(image_px) + 0.5, indexing="ij")
+    half = image_px / 2.0
+    unit = np.stack([cols - half, half - rows], axis=-1)
+    pix = np.asarray(pixel_m, dtype=np.float64)
+    return unit * pix[..., None, None, None] if pix.ndim else unit * float(pix)
+
+
 SENSORS: dict[str, type[SensorNoise]] = {
     cls.name: cls for cls in (GaussianNoise, TwoScaleNoise, DepthDependentNoise)
 }
