@@ -71,25 +71,6 @@ def test_group_positions_and_visibility(template):
     assert not vis[3] and vis[7] and vis.sum() == 24
 
 
-def test_a_group_is_grasped_at_its_own_visible_material(template):
-    members = G.group_members(template)
-    flat = template.vertices_rest[None]
-    visible = np.ones((1, template.n_vertices), bool)
-    # Flat and all visible: the block's centre vertex, which is the mean.
-    np.testing.assert_allclose(G.group_grasp_points(flat, visible, members), G.group_positions(flat, members),
-                               atol=1e-12)
-    # A corner block whose mean lies over hidden material: the nearest visible member instead.
-    visible[0, members[0]] = False
-    keep = members[0][[0, 18]]           # the block's own vertices (0, 0) and (3, 3)
-    visible[0, keep] = True
-    point = G.group_grasp_points(flat, visible, members)[0, 0]
-    d = np.linalg.norm(flat[0, keep, :2] - flat[0, members[0]].mean(0)[:2], axis=1)
-    np.testing.assert_allclose(point, flat[0, keep[np.argmin(d)]])
-    # Nothing of it visible: its mean.
-    visible[0, members[0]] = False
-    np.testing.assert_allclose(G.group_grasp_points(flat, visible, members)[0, 0], flat[0, members[0]].mean(0))
-
-
 def test_flat_cloth_scores_one_against_itself(template):
     flat = target_vertices(template, "flat")
     assert cloth_coverage(flat, template) == pytest.approx(1.0, abs=2e-3)

@@ -67,22 +67,3 @@ def group_visible_counts(visible: np.ndarray, members: np.ndarray) -> np.ndarray
 def group_visibility(visible: np.ndarray, members: np.ndarray, min_visible: int = MIN_VISIBLE) -> np.ndarray:
     """Whether every group is visible (at least `min_visible` members are): `[B, G]` or `[G]` bool."""
     return group_visible_counts(visible, members) >= min_visible
-
-
-def group_grasp_points(vertices: np.ndarray, visible: np.ndarray, members: np.ndarray) -> np.ndarray:
-    """Where a gripper takes each group: its visible member nearest (in xy) to the group's position.
-
-    The members' mean can lie over another part of a crumpled cloth (a block folded onto itself),
-    where a pinch would take that part's top layer instead; a visible member is the group's own
-    material on top. A group with no visible member keeps its mean.
-
-    Shapes: vertices `[B, V, 3]` (m), visible `[B, V]` bool -> `[B, G, 3]`.
-    """
-    v = np.asarray(vertices, dtype=np.float64)[:, members]            # [B, G, M, 3]
-    vis = np.asarray(visible, dtype=bool)[:, members]                 # [B, G, M]
-    mean = v.mean(axis=2, keepdims=True)
-    d = np.linalg.norm(v[..., :2] - mean[..., :2], axis=-1)
-    d = np.where(vis, d, np.inf)
-    best = np.argmin(d, axis=2)                                       # [B, G]
-    points = np.take_along_axis(v, best[..., None, None], axis=2)[:, :, 0]
-    return np.where(vis.any(axis=2)[..., None], points, mean[:, :, 0])

@@ -40,13 +40,8 @@ class Choice:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _groups(view: View, members: np.ndarray, grasp: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per cloth: each group's grasp point (`groups.group_grasp_points`; its mean position with
-    `grasp=False`), which groups are visible, and their visible member counts."""
-    if grasp:
-        pos = G.group_grasp_points(view.vertices, view.visible, members)
-    else:
-        pos = G.group_positions(view.vertices, members)
+def _groups(view: View, members: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    pos = G.group_positions(view.vertices, members)
     counts = G.group_visible_counts(view.visible, members)
     return pos, counts >= G.MIN_VISIBLE, counts
 
@@ -131,7 +126,7 @@ class DragPolicy:
         self.rest_xy = G.group_positions(template.vertices_rest, self.members)[:, :2]
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
-        pos, vis, _ = _groups(view, self.members, grasp=False)
+        pos, vis, _ = _groups(view, self.members)
         out = []
         for b in range(len(pos)):
             targets = fit_canonical(self.rest_xy, pos[b, :, :2], vis[b].astype(float))
