@@ -145,3 +145,34 @@ def test_extension_slips_the_grippers_and_calibrates_the_sensor(tmp_path):
     assert (moved > 1e-3).all()
     with pytest.raises(ValueError, match="slip"):
         _small(tmp_path / "bad", count=1, slip=1.0)
+
+
+def test_shuffled_training_access_reads_each_shard_once(tmp_path, monkeypatch):
+    import torch
+
+    from trtm_bench.data import loaders
+    from trtm_bench.data.loaders import load_dataset
+    from trtm_bench.model.train import _global_batches
+
+    _small(tmp_path, count=9, shard_size=2)
+    reads = []
+    real = loaders.read_shard
+    monkeypatch.setattr(loaders, "read_shard", lambda path, *a, **k: reads.append(path) or real(path, *a, **k))
+    ds = load_dataset(tmp_path, cache_shards=None)
+    order = torch.randperm(len(ds), generator=torch.Generator().manual_seed(0)).tolist()
+    for i in order:
+        ds[i]
+    assert len(reads) == len(set(reads)) == 5          # all shards cached: each read once
+    assert ds.memory_bytes() > 9 * 64 * 64
+    # A set too big to cache: shards a window at a time, every sample once, and a cache of one
+    # window (2 shards) reads each shard once.
+    shards = ds.shard_ids()
+    assert shards.tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 4]
+    batches = _global_batches(len(ds), 3, 1, torch.Generator().manual_seed(1), shards, window=2)
+    flat = [i for b in batches for i in b]
+    assert sorted(flat) == list(range(9))
+    reads.clear()
+    small = load_dataset(tmp_path, cache_shards=2)
+    for i in flat:
+        small[i]
+    assert len(reads) == 5

@@ -28,7 +28,9 @@ class ShardDataset(Dataset):
     """Samples of one or more tiers, read shard by shard (never the whole set at once).
 
     Random access loads the shard holding the sample and keeps the `cache_shards` most recently used
-    shards in memory; a loader that visits samples in shard order reads each shard once.
+    shards in memory (None: every shard it has read); a loader that visits samples in shard order
+    reads each shard once. Shuffled training either caches every shard (when the set fits in
+    memory) or visits the shards a window at a time (`shuffled_in_windows`).
 
     Args:
         root: a tier folder (with `manifest.json`) or a folder of tier folders.
@@ -39,7 +41,7 @@ class ShardDataset(Dataset):
 
     def __init__(self, root: str | Path, split: str = "all", tiers: tuple[str, ...] | None = None,
                  split_fractions: tuple[float, float] = (0.90, 0.05), split_seed: int = 0,
-                 cache_shards: int = 2) -> None:
+                 cache_shards: int | None = 2) -> None:
         if split not in SPLITS:
             raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
         root = Path(root)
@@ -92,13 +94,27 @@ class ShardDataset(Dataset):
     def __len__(self) -> int:
         return len(self._index)
 
+    def shard_ids(self) -> np.ndarray:
+        """Which shard (an index into the distinct shard files, in order) holds each sample: `[N]` int64."""
+        ids: dict[Path, int] = {}
+        return np.array([ids.setdefault(path, len(ids)) for path, _, _ in self._index], dtype=np.int64)
+
+    def memory_bytes(self) -> int:
+        """Bytes the decoded arrays of all this dataset's samples take in memory (from one shard)."""
+        if not self._index:
+            return 0
+        arrays = self._shard(self._index[0][0])
+        rows = max(len(arrays[schema.VERTICES]), 1)
+        per_sample = sum(a.nbytes for k, a in arrays.items() if len(a.shape) and a.shape[0] == rows) / rows
+        return int(per_sample * len(self._index))
+
     def _shard(self, path: Path) -> dict[str, np.ndarray]:
         if path in self._cache:
             self._cache.move_to_end(path)
             return self._cache[path]
         arrays = read_shard(path)
         self._cache[path] = arrays
-        while len(self._cache) > self.cache_shards:
+        while self.cache_shards is not None and len(self._cache) > self.cache_shards:
             self._cache.popitem(last=False)
         return arrays
 

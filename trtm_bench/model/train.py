@@ -147,10 +147,26 @@ def load_checkpoint(path: str | Path, cfg: GNNConfig | None = None) -> dict[str,
     return ck
 
 
-def _global_batches(n: int, batch_size: int, world: int, gen: torch.Generator) -> list[list[int]]:
+# Training keeps every shard of its split in memory when the decoded samples take at most this much;
+# a larger set is shuffled a window of shards at a time (a shuffle buffer, as streaming loaders do).
+CACHE_BUDGET_BYTES = 6 * 1024 ** 3
+WINDOW_SHARDS = 8
+
+
+def _global_batches(n: int, batch_size: int, world: int, gen: torch.Generator,
+                    shards: np.ndarray | None = None, window: int = WINDOW_SHARDS) -> list[list[int]]:
     # One shuffled order for all processes; a last batch smaller than the process count is dropped
-    # so that every process takes part in every step.
-    order = torch.randperm(n, generator=gen).tolist()
+    # so that every process takes part in every step. With `shards` (the shard of each sample), the
+    # shards are shuffled, taken `window` at a time, and the samples shuffled within each window, so
+    # a loader caching `window` shards reads each shard once an epoch.
+    if shards is None:
+        order = torch.randperm(n, generator=gen).tolist()
+    else:
+        distinct = torch.randperm(int(shards.max()) + 1 if len(shards) else 0, generator=gen).tolist()
+        order = []
+        for w in range(0, len(distinct), window):
+            members = np.flatnonzero(np.isin(shards, distinct[w:w + window]))
+            order += members[torch.randperm(len(members), generator=gen).numpy()].tolist()
     batches = [order[i:i + batch_size] for i in range(0, n, batch_size)]
     return [b for b in batches if len(b) >= world]
 
@@ -189,7 +205,12 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
         out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(train_cfg.seed)
     template = square()
-    train_ds = load_dataset(data, split="train")
+    train_ds = load_dataset(data, split="train", cache_shards=None)
+    # Shuffled access: every shard cached when the split fits in memory, else a window at a time.
+    windows = None
+    if train_ds.memory_bytes() > CACHE_BUDGET_BYTES:
+        train_ds.cache_shards = WINDOW_SHARDS
+        windows = train_ds.shard_ids()
     val_ds = load_dataset(data, split="val")
     if len(val_ds) == 0:
         val_ds = train_ds
@@ -240,7 +261,7 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
                                             last_epoch=start_epoch - 1)
     for epoch in range(start_epoch, train_cfg.epochs):
         gen = torch.Generator().manual_seed(train_cfg.seed * 1_000_003 + epoch)
-        batches = _global_batches(len(train_ds), train_cfg.batch_size, ctx.world, gen)
+        batches = _global_batches(len(train_ds), train_cfg.batch_size, ctx.world, gen, windows)
         mine = [b[ctx.rank::ctx.world] for b in batches]
         loader = DataLoader(train_ds, batch_sampler=mine, collate_fn=collate)
         net.train()
