@@ -30,7 +30,7 @@ class ShardDataset(Dataset):
     Random access loads the shard holding the sample and keeps the `cache_shards` most recently used
     shards in memory (None: every shard it has read); a loader that visits samples in shard order
     reads each shard once. Shuffled training either caches every shard (when the set fits in
-    memory) or visits the shards a window at a time (`shuffled_in_windows`).
+    memory) or visits the shards a window at a time (`model.train._global_batches`).
 
     Args:
         root: a tier folder (with `manifest.json`) or a folder of tier folders.
@@ -105,7 +105,7 @@ class ShardDataset(Dataset):
             return 0
         arrays = self._shard(self._index[0][0])
         rows = max(len(arrays[schema.VERTICES]), 1)
-        per_sample = sum(a.nbytes for k, a in arrays.items() if len(a.shape) and a.shape[0] == rows) / rows
+        per_sample = sum(a.nbytes for a in arrays.values() if a.ndim and a.shape[0] == rows) / rows
         return int(per_sample * len(self._index))
 
     def _shard(self, path: Path) -> dict[str, np.ndarray]:
