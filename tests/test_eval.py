@@ -306,6 +306,30 @@ def test_evaluate_writes_json_that_report_turns_into_tables(tiny_world, tmp_path
     assert (not math.isnan(sil.ours_mean)) == has_release and not math.isnan(sil.diff_n)
 
 
+
+def test_position_errors_follow_the_papers_convention_and_tables_refuse_a_mix(tiny_world, tmp_path):
+    # default: mean over points and x, y, z (the authors' code); --xyz-sum: Eq. 9 as printed, 3x that
+    common = ["--checkpoint", str(tiny_world / "best.pt"), "--synthetic", str(tiny_world / "set"), "--split", "all",
+              "--sources", "T_simu", "--no-test-aug"]
+    mean_dir, sum_dir = tmp_path / "mean", tmp_path / "sum"
+    assert _cli(["evaluate", "--variant", "synthetic_trained", "--out", str(mean_dir / "a.json")] + common) == 0
+    assert _cli(["evaluate", "--variant", "no_test_aug", "--xyz-sum", "--out", str(sum_dir / "b.json")] + common) == 0
+    a = json.loads((mean_dir / "a.json").read_text())
+    b = json.loads((sum_dir / "b.json").read_text())
+    assert a["settings"]["coordinate_mean"] is True and b["settings"]["coordinate_mean"] is False
+    for key in ("L_vtx_p", "L_key_p"):
+        xa = [s[key] for s in a["sources"]["T_simu"]["samples"]]
+        xb = [s[key] for s in b["sources"]["T_simu"]["samples"]]
+        assert xb == pytest.approx([3 * x for x in xa], rel=1e-9) and min(xa) > 0
+    assert _cli(["report", "tables", "--results", str(mean_dir), "--out", str(tmp_path / "t")]) == 0
+    assert "as the authors' code computes the paper's numbers" in (tmp_path / "t" / "table1.md").read_text()
+    (mean_dir / "b.json").write_text((sum_dir / "b.json").read_text())
+    from trtm_bench.report.tables import ResultError
+
+    with pytest.raises(ResultError, match="settings.coordinate_mean differs"):
+        _cli(["report", "tables", "--results", str(mean_dir), "--out", str(tmp_path / "u")])
+    assert not (tmp_path / "u").exists()
+
 @needs_release
 def test_refinement_runs_before_the_metrics():
     from trtm_bench.data.release import load_trtm_release

@@ -72,6 +72,8 @@ def cases(tmp_path_factory):
     plan.append(("null", [], 50))
     rng = np.random.default_rng(77)
     plan.append(("two", [str(rng.choice(PHYSICS)), str(rng.choice(SENSOR))], 60))
+    # two linear sensor effects: each fitted alone is biased by the other
+    plan.append(("two_sensor", ["depth_calibration", "tilt"], 61))
     for label, names, seed in plan:
         rng = np.random.default_rng(seed)
         hidden = {n: rig.draw_effect(n, rng) for n in names}
@@ -99,8 +101,9 @@ def test_null_case_names_nothing(cases):
     assert len(result.rounds) == 1 and not any(f.significant for f in result.rounds[0])
 
 
-def test_two_hidden_effects_are_both_named(cases):
-    hidden, result = cases["two"]
+@pytest.mark.parametrize("case", ["two", "two_sensor"])
+def test_two_hidden_effects_are_both_named(cases, case):
+    hidden, result = cases[case]
     assert set(result.named) == set(hidden), f"hidden {sorted(hidden)}, named {result.named}"
     for name in hidden:
         assert within_tolerance(name, tuple(result.named_fit(name).values), truth(name, hidden[name]))

@@ -18,7 +18,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                       labels=args.labels, test_rotations=1 if args.no_test_aug else 8,
                       image_size=args.image_size, synthetic_split=args.split, release_split=args.release_split,
                       batch_size=args.batch, sources=args.sources, seed=args.seed,
-                      coordinate_mean=args.coordinate_mean, tune_steps=args.tune_optimise, limit=args.limit)
+                      coordinate_mean=not args.xyz_sum, tune_steps=args.tune_optimise, limit=args.limit)
     atomic_write_json(args.out, result)
     for name, src in result["sources"].items():
         cells = ", ".join(f"{k} {v['mean']:.1f}" for k, v in src["metrics"].items() if v["mean"] is not None)
@@ -62,8 +62,9 @@ def register(sub) -> None:
     ev.add_argument("--image-size", type=int, default=None, help="release images at this size (default native)")
     ev.add_argument("--batch", type=int, default=8)
     ev.add_argument("--seed", type=int, default=0, help="bootstrap seed")
-    ev.add_argument("--coordinate-mean", action="store_true",
-                    help="position errors averaged over x, y, z too (the authors' code; 1/3 of Eq. 9)")
+    ev.add_argument("--xyz-sum", action="store_true",
+                    help="position errors as Eq. 9 reads, |dx| + |dy| + |dz| per point (3x the default, which "
+                         "averages over x, y, z too as the authors' code computes the paper's numbers)")
     ev.add_argument("--limit", type=int, default=None, help="only the first N samples of each source (quick runs)")
     ev.add_argument("--tune-optimise", type=int, default=None, metavar="STEPS",
                     help="refine each prediction by STEPS of test-time optimisation on its pixel-wise losses")

@@ -322,7 +322,7 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
              test_rotations: int = 8, image_size: int | None = None, synthetic_split: str = "test",
              release_split: str = "test", batch_size: int = 8,
              sources: tuple[str, ...] | None = None, n_resamples: int = N_RESAMPLES,
-             confidence: float = CONFIDENCE, seed: int = 0, coordinate_mean: bool = False,
+             confidence: float = CONFIDENCE, seed: int = 0, coordinate_mean: bool = True,
              tune_steps: int | None = None, limit: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Returns the evaluation result of one checkpoint on the Table 1 sources (schema: `RESULT_SCHEMA`).
 
@@ -336,6 +336,9 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         image_size: side at which release images are evaluated (px); None: their native size (552 for
             the Blender samples, 720 for the real images). Our samples keep their own size.
         sources: which of `SOURCES` to evaluate (default all).
+        coordinate_mean: position errors (L_vtx,p, L_key,p) averaged over x, y, z as well as over points,
+            as the authors' code computes the paper's Table 1 (default); False: Eq. 9 read literally, the
+            per-point sum |dx| + |dy| + |dz|, three times as large.
         tune_steps: refine each prediction by this many steps of `model.tune.tune_by_optimising`
             (pixel-wise losses against its own image; Table 2's "tune by optimising"); None: no refinement.
         limit: evaluate only the first `limit` samples of each source (quick runs); None: all.

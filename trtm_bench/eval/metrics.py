@@ -6,8 +6,10 @@ Positions are metres in one frame (the registered image-centred frame, z up, tab
 results are in the units of Table 1: mm for positions, % for flags and silhouettes.
 
 - L_vtx,f / L_key,f: the share of vertices / keypoints whose visible flag (Eq. 7) is wrong, %.
-- L_vtx,p / L_key,p: Eq. 9 / 10, the mean over vertices of the L1 norm |dx| + |dy| + |dz|, mm
-  (`coordinate_mean=True` gives the authors' code's mean over coordinates too, 1/3 of that).
+- L_vtx,p / L_key,p: Eq. 9 / 10, the mean over vertices of the L1 norm |dx| + |dy| + |dz|, mm;
+  `coordinate_mean=True` averages over x, y, z too (1/3 of that): the authors' code computes the
+  paper's numbers so (torch's L1Loss over vertices and coordinates), and `eval.evaluate` reports
+  position errors this way by default so that Table 1 compares like with like.
 - L_sil: Eq. 11, sum_p (S~_p - S^_p)^2 / ||S^||^2, %; for binary silhouettes the pixels where
   exactly one of the two is cloth, over the observed cloth area.
 - L_cham: the square root of Eq. 12 (the mean over observed depth points of the squared distance to

@@ -351,20 +351,26 @@ class PairedAnalysis:
         lo, hi = self._bootstrap_argmin(u, per_episode)
         return (b_hat,), (max(0.0, lo),), (max(0.0, hi),)
 
-    def _fit_linear(self, cause: Cause, current: ModelSpec, heights_train: np.ndarray) -> tuple[tuple, tuple, tuple]:
-        """Weighted least squares for depth_calibration (scale, offset) or tilt (gx, gy)."""
+    LINEAR = ("depth_calibration", "tilt")  # sensor causes linear in the rendered heights
+
+    def _fit_linear(self, names: list[str], current: ModelSpec,
+                    heights_train: np.ndarray) -> dict[str, tuple[tuple, tuple, tuple]]:
+        """Weighted least squares, jointly, for the linear sensor causes `names` (depth_calibration:
+        scale, offset; tilt: gx, gy), the others held at `current`. Returns name -> (values, low, high)."""
         sc = self.score_train
         meas = self.obs_train.heights
         both = np.isfinite(meas) & np.isfinite(heights_train)
         _, sigma = sc.depth_terms(heights_train, current)
         h = np.where(both, heights_train, 0.0)
         x, y = sc.xy[..., 0], sc.xy[..., 1]
-        if cause.name == "depth_calibration":
-            target = meas - h - current.tilt_x * x - current.tilt_y * y
-            design = np.stack([h, np.ones_like(h)], axis=-1)
-        else:
-            target = meas - (1 + current.depth_scale) * h - current.depth_offset_m
-            design = np.stack([x, y], axis=-1)
+        columns = {"depth_calibration": [h, np.ones_like(h)], "tilt": [x, y]}
+        target = meas - h
+        if "depth_calibration" not in names:
+            target = target - current.depth_scale * h - current.depth_offset_m
+        if "tilt" not in names:
+            target = target - current.tilt_x * x - current.tilt_y * y
+        design = np.stack([c for n in names for c in columns[n]], axis=-1)
+        k = design.shape[-1]
         target = np.where(both, target, 0.0)
 
         def normal_equations(fit: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -379,7 +385,7 @@ class PairedAnalysis:
 
         def solve(index: np.ndarray) -> np.ndarray:
             a, b = ata[index].sum(axis=0), atb[index].sum(axis=0)
-            return np.linalg.lstsq(a + 1e-12 * np.eye(2), b, rcond=None)[0]
+            return np.linalg.lstsq(a + 1e-12 * np.eye(k), b, rcond=None)[0]
 
         fit = None
         for _ in range(self.irls_steps):
@@ -387,7 +393,8 @@ class PairedAnalysis:
             fit = solve(np.arange(len(meas)))
         boot = np.array([solve(self.rng.integers(0, len(meas), len(meas))) for _ in range(200)])
         lo, hi = np.quantile(boot, 0.16, axis=0), np.quantile(boot, 0.84, axis=0)
-        return tuple(map(float, fit)), tuple(map(float, lo)), tuple(map(float, hi))
+        return {n: (tuple(map(float, fit[2 * i:2 * i + 2])), tuple(map(float, lo[2 * i:2 * i + 2])),
+                    tuple(map(float, hi[2 * i:2 * i + 2]))) for i, n in enumerate(names)}
 
     # --- the stepwise search ------------------------------------------------------------------
     def run(self) -> GapResult:
@@ -414,13 +421,24 @@ class PairedAnalysis:
                     values, lo, hi, train_gain, gains, confirmed = self._fit_simulated(
                         cause, current, full, nll_test_cur, level)
                 else:
+                    ref, ref_train, ref_test = current, nll_train_cur, nll_test_cur
                     if cause.name == "depth_noise":
                         values, lo, hi = self._fit_noise(cause, current, h_train, cur_train)
                     else:
-                        values, lo, hi = self._fit_linear(cause, current, h_train)
-                    spec = cause.apply(current, values)
-                    gains = nll_test_cur - self.score_test.nll(cur_test, spec, h_test)
-                    train_gain = float(np.sum(nll_train_cur - self.score_train.nll(cur_train, spec, h_train)))
+                        # fitted jointly with the other linear sensor causes not yet named, and scored by
+                        # its gain on top of them: an unmodelled tilt biases a calibration fitted alone
+                        # (and the other way round), which can hide both
+                        others = [c.name for c in remaining if c.name in self.LINEAR and c.name != cause.name]
+                        joint = self._fit_linear([cause.name] + others, current, h_train)
+                        values, lo, hi = joint[cause.name]
+                        for o in others:
+                            ref = self.library[o].apply(ref, joint[o][0])
+                        if others:
+                            ref_train = self.score_train.nll(cur_train, ref, h_train)
+                            ref_test = self.score_test.nll(cur_test, ref, h_test)
+                    spec = cause.apply(ref, values)
+                    gains = ref_test - self.score_test.nll(cur_test, spec, h_test)
+                    train_gain = float(np.sum(ref_train - self.score_train.nll(cur_train, spec, h_train)))
                 g_lo, g_hi = bootstrap_mean_interval(gains, level, self.rng, self.n_boot)
                 fits.append(CauseFit(cause.name, r + 1, [p.name for p in cause.parameters],
                                      [p.unit for p in cause.parameters], list(values), list(lo), list(hi),

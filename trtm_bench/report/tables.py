@@ -108,7 +108,22 @@ def load_results(folder: str | Path) -> dict[str, dict[str, Any]]:
         if v in out:
             raise ResultError(f"{path}: variant {v!r} already read from {where[v]}")
         out[v], where[v] = data, path
+    position_convention(out, folder)
     return out
+
+
+def position_convention(results: dict[str, dict[str, Any]], where: str | Path = "results") -> str:
+    """Returns the sentence that says how the results' position errors are measured; results measured
+    two ways (`settings.coordinate_mean`) are an error, since their rows and differences would not compare."""
+    ways = {v: bool(r.get("settings", {}).get("coordinate_mean", False)) for v, r in results.items()}
+    if len(set(ways.values())) > 1:
+        raise ResultError(f"{where}: settings.coordinate_mean differs between variants {ways}; expected one "
+                          "convention for every result (re-evaluate the odd ones)")
+    if not ways or next(iter(ways.values())):
+        return ("L_vtx,p and L_key,p: mean |difference| over points and over x, y, z, as the authors' code "
+                "computes the paper's numbers (Eq. 9 read literally sums over x, y, z: three times these).")
+    return ("L_vtx,p and L_key,p: per-point sum |dx| + |dy| + |dz| (Eq. 9 as printed), three times the "
+            "convention of the paper's numbers, which average over x, y, z too: divide by 3 to compare.")
 
 
 def _cell(result: dict[str, Any] | None, source: str, metric: str, missing_variant: str) -> dict[str, Any]:
@@ -265,10 +280,11 @@ def write_table1(results: dict[str, dict[str, Any]], out: str | Path, variant: s
     if notes.reasons:
         md += ["Missing cells:", ""] + [f"- {line}" for line in notes.lines()] + [""]
     md += [("T_loss = L_key,p + 0.5 L_sil + 0.5 L_cham (Eq. 8 without L_vtx,p and L_regu); "
-            "L_cham is the root of Eq. 12 in mm."), ""]
+            "L_cham is the root of Eq. 12 in mm."), "", position_convention(results), ""]
     atomic_write_text(out / "table1.md", "\n".join(md))
     atomic_write_text(out / "table1.csv", df.to_csv(index=False))
-    atomic_write_text(out / "table1.tex", _latex(header, body, caption, notes.lines()))
+    atomic_write_text(out / "table1.tex", _latex(header, body, caption,
+                                                    notes.lines() + [position_convention(results)]))
     return df
 
 
@@ -317,10 +333,12 @@ def write_table2(results: dict[str, dict[str, Any]], out: str | Path, n_resample
     md += ["## Difference to the synthetic-trained GNN", "",
            ("Variant minus synthetic-trained on the same images, paired bootstrap 95% interval; an interval "
             "that contains 0 is no evidence of a difference."), "",
-           _markdown(["Method"] + [METRIC_LABELS[m] for m in TABLE2_METRICS], diff_body), ""]
+           _markdown(["Method"] + [METRIC_LABELS[m] for m in TABLE2_METRICS], diff_body), "",
+           position_convention(results), ""]
     atomic_write_text(out / "table2.md", "\n".join(md))
     atomic_write_text(out / "table2.csv", df.to_csv(index=False))
-    atomic_write_text(out / "table2.tex", _latex(header, body, caption, notes.lines()))
+    atomic_write_text(out / "table2.tex", _latex(header, body, caption,
+                                                    notes.lines() + [position_convention(results)]))
     return df
 
 
