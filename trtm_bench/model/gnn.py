@@ -62,6 +62,23 @@ def mlp(sizes: list[int], layer_norm: bool = True) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def split_first_linear(net: nn.Sequential, parts: list[torch.Tensor], widths: list[int]) -> torch.Tensor:
+    """`net` applied to the concatenation of `parts` along the last axis, without building it.
+
+    The first Linear layer of `net` is applied part by part (its weight split by input columns) and
+    the products summed, each part at its own (broadcastable) shape: a part shared by many rows (an
+    image feature for every vertex, a vertex for each of its edges) is multiplied once and
+    broadcast or gathered afterwards by the caller. Equal to `net(torch.cat(parts, -1))` up to
+    rounding. Shapes: parts `[..., widths[k]]`, broadcastable to each other -> `[..., out]`.
+    """
+    first = net[0]
+    weights = first.weight.split(widths, dim=1)
+    h = F.linear(parts[0], weights[0], first.bias)
+    for part, w in zip(parts[1:], weights[1:]):
+        h = h + F.linear(part, w)
+    return net[1:](h)
+
+
 def template_graph(template: ClothTemplate) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Returns the flat template in template units and its directed structural edges.
 
@@ -109,7 +126,12 @@ class ProcessorLayer(nn.Module):
         nodes `[B, V, W]`, edges `[B, E, W]`, weights `[B, E]` (sum to 1 over each receiver's edges).
         """
         B, V, W = nodes.shape
-        e_new = self.edge_mlp(torch.cat([nodes[:, senders], nodes[:, receivers], edges], dim=-1))  # Eq. 3
+        # Eq. 3 on [sender, receiver, edge]: the first layer's sender and receiver parts are taken at
+        # the V vertices and gathered to the E edges, not computed per edge
+        first = self.edge_mlp[0]
+        w_s, w_r, w_e = first.weight.split(W, dim=1)
+        h = F.linear(nodes, w_s)[:, senders] + F.linear(nodes, w_r)[:, receivers] + F.linear(edges, w_e, first.bias)
+        e_new = self.edge_mlp[1:](h)
         if self.att is not None:
             logits = F.leaky_relu(self.att(e_new).squeeze(-1), self.leaky_slope)
             weights = scatter_softmax(logits, receivers, V)  # Eq. 4
@@ -170,9 +192,11 @@ class TemplateGNN(nn.Module):
         B = image.shape[0]
         feature = self.backbone(image)  # [B, F]
         V = self.n_vertices
-        pos = self.template_pos.unsqueeze(0).expand(B, -1, -1)
-        nodes = self.vertex_encoder(torch.cat([pos, feature.unsqueeze(1).expand(-1, V, -1)], dim=-1))
-        edges = self.edge_encoder(self.edge_inputs()).unsqueeze(0).expand(B, -1, -1)
+        # Eq. 1 on [template position, image feature] of every vertex: the feature's part of the first
+        # layer once per image, broadcast over the vertices
+        nodes = split_first_linear(self.vertex_encoder, [self.template_pos.unsqueeze(0), feature.unsqueeze(1)],
+                                   [3, feature.shape[-1]])
+        edges = self.edge_encoder(self.edge_inputs()).unsqueeze(0)  # [1, E, W], the same for every image
         attention = []
         for layer in self.layers:
             nodes, edges, w = layer(nodes, edges, self.senders, self.receivers)
