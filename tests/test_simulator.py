@@ -224,3 +224,20 @@ def test_candidate_rebuilds_are_counted():
     off = ClothSimulator(t, step=StepParams(self_collision=False)).run(ep.initial_vertices[None], ep.trajectory)
     assert 1 <= on.rebuilds[0] <= on.frames[0]
     assert off.rebuilds[0] == 0
+
+
+def test_with_strain_limit_is_the_same_simulator_with_another_threshold():
+    from trtm_bench.cloth.templates import square
+
+    sim = ClothSimulator(square(0.3, 5))
+    other = sim.with_strain_limit(1.0)
+    assert other.strain_limit == 1.0 and sim.strain_limit == 0.5
+    assert other.params is sim.params and other.step is sim.step and other.template is sim.template
+    # two grippers hold the ends of the first edge and pull it to 1.7 times its rest length
+    x = sim.rest_state(1)
+    dx = sim.template.spacing[0]
+    t = 60
+    pos = np.repeat(x[0, [0, 1]][None, :, None], t, axis=2)  # [1, 2, T, 3]
+    pos[0, 1, :, 0] += np.linspace(0.0, 0.7 * dx, t)
+    traj = GripperTrajectory(pos, np.ones((1, 2, t), bool), np.array([[[0], [1]]]))
+    assert sim.run(x, traj).status[0] == 2 and other.run(x, traj).status[0] == 0

@@ -15,6 +15,8 @@ and a torch path for CUDA (`torch_backend`) that solves each constraint colour b
 
 from __future__ import annotations
 
+import copy
+
 import logging
 from dataclasses import dataclass
 
@@ -111,6 +113,12 @@ class ClothSimulator:
         seam = np.zeros(template.n_vertices, dtype=np.bool_)
         seam[template.stitches.ravel()] = True
         self.seam_vertex = seam
+
+    def with_strain_limit(self, strain_limit: float) -> "ClothSimulator":
+        """The same simulator with another explosion threshold (`strain_limit`)."""
+        other = copy.copy(self)
+        other.strain_limit = float(strain_limit)
+        return other
 
     # --- derived stiffness --------------------------------------------------------------------
     def spring_constants(self) -> dict[str, float]:

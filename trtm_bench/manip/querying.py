@@ -47,6 +47,17 @@ MANIP_FLING = actions.FlingRanges()
 # into cloth already lying at the place point and breaks the solver (strain > 0.5) on some crumpled
 # cloths; releasing at 0.02 m does not.
 MANIP_DRAG = actions.PickPlaceRanges(place_height=0.02)
+# Explosion threshold of the simulations of actions (flings and drags; crumpling keeps the
+# simulator's 0.5, as in data generation). A fling's lay-down onto the table strains single edges by
+# 50-54 % for a few frames: of 10 rectangle trials from folded cloths (seed 100) 4 crossed 0.5 and
+# were counted broken, yet simulated on with a limit of 1.0 all four came to rest with their
+# largest edge strain at 0.10-0.19. A solver that really diverges passes 1.0 within frames.
+ACTION_STRAIN_LIMIT = 1.0
+
+
+def action_simulator(sim: ClothSimulator) -> ClothSimulator:
+    """`sim` as the actions are simulated: the same cloth and steps, `ACTION_STRAIN_LIMIT`."""
+    return sim.with_strain_limit(ACTION_STRAIN_LIMIT)
 
 
 class QueryingError(ValueError):
@@ -111,7 +122,7 @@ def simulate_pairs(sim: ClothSimulator, pairs: np.ndarray, members: np.ndarray,
     picks = np.stack([pos[np.arange(len(pairs)), pairs[:, 0], :2], pos[np.arange(len(pairs)), pairs[:, 1], :2]], 1)
     if robot is not None:
         picks = order_picks(picks, robot)[0]
-    result = sim.run(rest, flip_programmes(rest, sim.template, picks, ranges))
+    result = action_simulator(sim).run(rest, flip_programmes(rest, sim.template, picks, ranges))
     return result.vertices, result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
 
 

@@ -238,7 +238,10 @@ def act(spec: TrialSpec, sim: ClothSimulator, x: np.ndarray, choices: list, flin
         drag: actions.PickPlaceRanges, robot=None, seeds: list[int] | None = None) -> Act:
     """Carry out `choices` on cloths `x [B, V, 3]`: their programmes, through `robot` (an
     `execution.RobotExecutor`, IK seeded per cloth by `seeds`) when given, then simulated."""
+    from trtm_bench.manip.querying import action_simulator
+
     traj = _programmes(spec, x, sim.template, choices, fling, drag)
+    sim = action_simulator(sim)
     if robot is None:
         return Act(traj, traj, sim.run(x, traj), None)
     followed, reports = robot.execute(traj, list(seeds if seeds is not None else range(len(x))))

@@ -31,7 +31,7 @@ from trtm_bench.io import load_torch, save_torch
 from trtm_bench.manip.metrics import cloth_coverage
 from trtm_bench.manip.observe import GroundTruthSource, View
 from trtm_bench.manip.policies import Choice
-from trtm_bench.manip.querying import MANIP_FLING, flip_programmes
+from trtm_bench.manip.querying import MANIP_FLING, action_simulator, flip_programmes
 
 log = logging.getLogger(__name__)
 # Crumpled training cloths: seeds disjoint from the trials' and the datasets'.
@@ -204,7 +204,7 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: ValueNe
             r, c = cand[rng.integers(len(cand))]
             picks.append(centres[k][None] + offsets[a, w, r, c])
             actions_.append((a, w, r, c))
-        result = sim.run(x, flip_programmes(x, template, np.stack(picks), MANIP_FLING))
+        result = action_simulator(sim).run(x, flip_programmes(x, template, np.stack(picks), MANIP_FLING))
         cov = cloth_coverage(result.vertices, template)
         for k in range(m):
             if not result.ok[k]:

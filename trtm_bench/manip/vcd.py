@@ -31,7 +31,7 @@ from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.io import load_torch, save_torch
 from trtm_bench.manip.observe import GroundTruthSource, View
 from trtm_bench.manip.policies import Choice
-from trtm_bench.manip.querying import MANIP_DRAG
+from trtm_bench.manip.querying import MANIP_DRAG, action_simulator
 
 log = logging.getLogger(__name__)
 TRAIN_SEED_BASE = 9_000_000
@@ -200,7 +200,7 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: VCDConf
             place = pick + length * np.array([np.cos(ang), np.sin(ang)])
             clouds.append(pts); picks.append(pick); places.append(place)
             trajs.append(actions.pick_place(x[k], template, pick, place, drag)[0])
-        result = sim.run(x, GripperTrajectory.stack(trajs))
+        result = action_simulator(sim).run(x, GripperTrajectory.stack(trajs))
         for k in range(m):
             if not result.ok[k]:
                 continue
