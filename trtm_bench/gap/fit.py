@@ -14,7 +14,10 @@ Paired analysis, forward stepwise:
      the current prediction. The training NLL is minimised over a fine grid of `fine_n` values
      with a parabolic refinement.
    - sensor causes: depth scale/offset and tilt by weighted least squares (the NLL is quadratic
-     in them), depth-dependent noise on a fine grid.
+     in them), depth-dependent noise on a fine grid. The two linear ones are fitted jointly with
+     each other while neither is named, and each is scored by its gain on top of the other's joint
+     fit: fitted alone, an unmodelled tilt biases the calibration (the cloth's heights correlate
+     with its image position) and the other way round, which can leave both insignificant.
    Parameter intervals: a bootstrap over training episodes (refitting on resampled episodes).
 3. Simulate the fitted extension for real on the held-out episodes and score it: the gain of
    each episode is its NLL under the current model minus under the extension (nats). The gain's
