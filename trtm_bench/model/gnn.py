@@ -66,10 +66,10 @@ def split_first_linear(net: nn.Sequential, parts: list[torch.Tensor], widths: li
     """`net` applied to the concatenation of `parts` along the last axis, without building it.
 
     The first Linear layer of `net` is applied part by part (its weight split by input columns) and
-    the products summed, each part at its own (broadcastable) shape: a part shared by many rows (an
-    image feature for every vertex, a vertex for each of its edges) is multiplied once and
-    broadcast or gathered afterwards by the caller. Equal to `net(torch.cat(parts, -1))` up to
-    rounding. Shapes: parts `[..., widths[k]]`, broadcastable to each other -> `[..., out]`.
+    the products summed, each part at its own shape, so that a part shared by many rows (one image
+    feature for all vertices) is multiplied once and broadcast in the sum. Equal to
+    `net(torch.cat(parts, -1))` up to rounding. Shapes: parts `[..., widths[k]]`, broadcastable to
+    each other -> `[..., out]`.
     """
     first = net[0]
     weights = first.weight.split(widths, dim=1)
