@@ -48,7 +48,7 @@ from trtm_bench.manip.metrics import (
     target_masks,
 )
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import flip_programmes
+from trtm_bench.manip.querying import action_simulator, flip_programmes
 
 log = logging.getLogger(__name__)
 
@@ -238,8 +238,6 @@ def act(spec: TrialSpec, sim: ClothSimulator, x: np.ndarray, choices: list, flin
         drag: actions.PickPlaceRanges, robot=None, seeds: list[int] | None = None) -> Act:
     """Carry out `choices` on cloths `x [B, V, 3]`: their programmes, through `robot` (an
     `execution.RobotExecutor`, IK seeded per cloth by `seeds`) when given, then simulated."""
-    from trtm_bench.manip.querying import action_simulator
-
     traj = _programmes(spec, x, sim.template, choices, fling, drag)
     sim = action_simulator(sim)
     if robot is None:
