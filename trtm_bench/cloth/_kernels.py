@@ -521,26 +521,39 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                             inv_w[vi] = inv_mass[vi]
                     held[g] = False
             _vertex_normals(x, normals, layers, rows, cols)
-            if self_collision:
-                # Verlet list: pairs within thickness + skin stay the only possible contacts until
-                # some vertex has moved skin / 2 since the list was built.
-                moved2 = 0.0
-                for i in range(n_v):
-                    m2 = (x[i, 0] - x_build[i, 0]) ** 2 + (x[i, 1] - x_build[i, 1]) ** 2 + (x[i, 2] - x_build[i, 2]) ** 2
-                    if m2 > moved2:
-                        moved2 = m2
-                step_reach = vmax_prev * frame_dt
-                if n_builds == 0 or math.sqrt(moved2) + step_reach > 0.5 * skin:
-                    skin = min(margin, max(1e-3, 6.0 * step_reach + 3e-3))
-                    radius_vt = thickness + skin
-                    n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
-                                               frame_dt, edge_max, n_grid, rows, cols, g_layer, g_row, g_col, cand_v, cand_t, cand_side, cand_dist,
-                                               stamp, bucket_start, bucket_items, cells, fill)
-                    since_build = 0.0
-                    x_build[:, :] = x
-                    n_builds += 1
-                    contacts = max(contacts, n_cand)
             for s in range(substeps):
+                if self_collision:
+                    # Verlet list: pairs within thickness + skin stay the only possible contacts
+                    # until some vertex has moved skin / 2 since the list was built, relative to a
+                    # common translation c of the whole cloth (two points approach by at most
+                    # |d_i - c| + |d_j - c|, and a point of a triangle moves by a convex combination
+                    # of its corners' d, so a cloth carried or falling as a whole keeps its list);
+                    # c is the centre of the displacements' bounding box. Checked every substep,
+                    # so the look-ahead is one substep of the fastest vertex, not a frame.
+                    lo0 = 1e30; lo1 = 1e30; lo2 = 1e30; hi0 = -1e30; hi1 = -1e30; hi2 = -1e30
+                    for i in range(n_v):
+                        e0 = x[i, 0] - x_build[i, 0]; e1 = x[i, 1] - x_build[i, 1]; e2 = x[i, 2] - x_build[i, 2]
+                        lo0 = min(lo0, e0); lo1 = min(lo1, e1); lo2 = min(lo2, e2)
+                        hi0 = max(hi0, e0); hi1 = max(hi1, e1); hi2 = max(hi2, e2)
+                    c0 = 0.5 * (lo0 + hi0); c1 = 0.5 * (lo1 + hi1); c2 = 0.5 * (lo2 + hi2)
+                    moved2 = 0.0
+                    for i in range(n_v):
+                        m2 = ((x[i, 0] - x_build[i, 0] - c0) ** 2 + (x[i, 1] - x_build[i, 1] - c1) ** 2
+                              + (x[i, 2] - x_build[i, 2] - c2) ** 2)
+                        if m2 > moved2:
+                            moved2 = m2
+                    if n_builds == 0 or math.sqrt(moved2) + vmax_prev * h > 0.5 * skin:
+                        # The skin follows the fastest vertex: four to six frames of its motion.
+                        skin = min(margin, max(1e-3, 6.0 * vmax_prev * frame_dt + 3e-3))
+                        radius_vt = thickness + skin
+                        n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
+                                                   frame_dt, edge_max, n_grid, rows, cols, g_layer, g_row, g_col,
+                                                   cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
+                                                   bucket_items, cells, fill)
+                        since_build = 0.0
+                        x_build[:, :] = x
+                        n_builds += 1
+                        contacts = max(contacts, n_cand)
                 frac = (s + 1.0) / substeps
                 for i in range(n_v):
                     for d in range(3):

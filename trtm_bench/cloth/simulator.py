@@ -20,6 +20,7 @@ import copy
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from trtm_bench.cloth import _kernels
@@ -169,14 +170,16 @@ class ClothSimulator:
         p, t, s = self.params, self.template, self.step
         k = self.spring_constants()
         dx, dy = t.spacing
-        _kernels.run_batch(
-            x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
-            t.faces, self.vert_tris, t.stitches, self.seam_vertex,
-            trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
-            s.frame_dt, int(s.substeps), k["stretch"], k["shear"], k["bend_warp"], k["bend_weft"],
-            k["stitch"], t.layer_gap,
-            p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
-            p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
-            bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
-            frames, status, contacts, builds)
+        # Cloths finish at different frames (early rest, redraws): threads take one cloth at a time.
+        with numba.parallel_chunksize(1):
+            _kernels.run_batch(
+                x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
+                t.faces, self.vert_tris, t.stitches, self.seam_vertex,
+                trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
+                s.frame_dt, int(s.substeps), k["stretch"], k["shear"], k["bend_warp"], k["bend_weft"],
+                k["stitch"], t.layer_gap,
+                p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
+                p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
+                bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
+                frames, status, contacts, builds)
         return SimResult(x, v, frames, status, contacts, builds)

@@ -213,7 +213,11 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
         x_frame, v_frame = x.clone(), vel.clone()
         normals = _vertex_normals(x.view(B, L, R, C, 3)).reshape(B, V, 3)
         if st.self_collision:
-            moved = torch.linalg.vector_norm(x - x_build, dim=-1).amax(-1)
+            # Displacement since the build relative to the cloth's common translation (the centre
+            # of the displacements' bounding box), as the CPU kernel measures it.
+            disp = x - x_build
+            common = 0.5 * (disp.amin(1, keepdim=True) + disp.amax(1, keepdim=True))
+            moved = torch.linalg.vector_norm(disp - common, dim=-1).amax(-1)
             step_reach = vmax_prev * st.frame_dt
             need = (moved + step_reach > 0.5 * skin) | (not built)
             if bool(need.any()):
