@@ -167,8 +167,11 @@ class FlingRanges:
     """Dual-arm grasp-hang-and-flip (FlingBot-style): grasp two points, lift and hang them apart at
     `hang_height`, swing forward by `forward` while descending, pull back by `backward` laying the
     cloth down, release just above the table. Heights and distances are for the 0.30 m template and
-    scale with the cloth's longest edge. The swing is 0.6 m/s: at 1.2 m/s a flat cloth flipped through
-    adjacent corners strikes the table mid-swing and breaks the solver (strain over 0.5)."""
+    scale with the cloth's longest edge. The swing is 0.6 m/s: faster swings lay the cloth down
+    worse. At 1.2 m/s the flat template flipped through its four adjacent-corner pairs keeps full
+    coverage in three and falls to 0.68 in the fourth, and the triangle flip of the diagonal pair
+    from the flat cloth scores 0.31 similarity against 0.84 at 0.6 m/s (24 grasps taken from
+    crumpled trials); the solver does not break at either speed."""
 
     hang_height: float = 0.40
     stretch: float = 0.9
