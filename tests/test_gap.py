@@ -261,7 +261,10 @@ def test_command_writes_report_json_figures_and_extension(tmp_path, world):
 
 
 def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
-    """Measured images: the drop tier at other seeds, rendered and raised by a hidden 4 mm offset."""
+    """Measured images: the drop cloths the analysis simulates itself (seed 0's plan: seeds 0-7),
+    rendered and raised by a hidden 4 mm offset, so the offset is the only difference. (At other
+    seeds, 8 drop cloths differ from 8 others by up to ~10 mm in mean height, one tall pile
+    deciding: more than the offset; telling a cause from that spread is the sweep's job.)"""
     from trtm_bench.cloth.simulator import ClothSimulator
     from trtm_bench.cloth.templates import square
     from trtm_bench.cloth.tiers import simulate_tier
@@ -270,7 +273,7 @@ def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
     from trtm_bench.render.registration import register
 
     t = square(0.30, 11, "square_0.3m_11")
-    verts = simulate_tier(ClothSimulator(t), "drop", list(range(900, 908))).vertices
+    verts = simulate_tier(ClothSimulator(t), "drop", list(range(8))).vertices
     h = render_heights(verts, t.faces, register(verts, t, 64))
     lines = ["episode_id,depth,labels,split,tier"]
     for i, img in enumerate(h):
@@ -285,8 +288,8 @@ def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
     result = analyse_unpaired(load_measured(tmp_path), n_sim=8, image_px=64, causes=["depth_calibration"],
                               progress=False, n_boot=500)
     mean = next(c for c in result.comparisons if c.statistic == "height_mean_m")
-    assert mean.difference > 0.002  # the hidden offset raises every height (8 images: a loose check)
-    assert result.fits[0].name == "depth_calibration" and result.fits[0].values[1] > 0.002
+    assert mean.difference > 0.002  # the hidden offset raises every height
+    assert result.fits[0].name == "depth_calibration" and 0.002 < result.fits[0].values[1] < 0.006
 
 
 @pytest.mark.slow
