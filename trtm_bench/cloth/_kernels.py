@@ -410,19 +410,21 @@ def _smooth_velocities(vel, tmp, inv_w, layers, rows, cols, zeta):
 
 
 @njit(inline="always", error_model="numpy")
-def _long_range_attach(x, inv_w, rest, anchor, n_grid):
+def _long_range_attach(x, inv_w, limit, anchor, n_grid):
     # Long-range attachments (Kim et al. 2012): no vertex of the held layer may be farther from
-    # the held vertex than along the flat cloth, which stops the stretch of a hanging cloth that a
-    # single Gauss-Seidel sweep cannot propagate through 20 springs.
+    # the held vertex than along the flat cloth (`limit`, the rest distances from the anchor, set at
+    # the grasp), which stops the stretch of a hanging cloth that a single Gauss-Seidel sweep
+    # cannot propagate through 20 springs.
     layer = anchor // n_grid
     for i in range(layer * n_grid, (layer + 1) * n_grid):
         if inv_w[i] == 0.0:
             continue
         d0 = x[i, 0] - x[anchor, 0]; d1 = x[i, 1] - x[anchor, 1]; d2 = x[i, 2] - x[anchor, 2]
-        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        limit = math.sqrt((rest[i, 0] - rest[anchor, 0]) ** 2 + (rest[i, 1] - rest[anchor, 1]) ** 2)
-        if length > limit and length > 0.0:
-            s = (limit - length) / length
+        l2 = d0 * d0 + d1 * d1 + d2 * d2
+        lim = limit[i]
+        if l2 > lim * lim and l2 > 0.0:
+            length = math.sqrt(l2)
+            s = (lim - length) / length
             x[i, 0] += s * d0; x[i, 1] += s * d1; x[i, 2] += s * d2
 
 
@@ -478,6 +480,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         inv_w = inv_mass.copy()
         normals = np.zeros_like(x)
         offsets = np.zeros((n_g, n_k, 3))
+        lra_limit = np.zeros((n_g, n_v))
         held = np.zeros(n_g, dtype=np.bool_)
         cand_v = np.empty(max_cand, dtype=np.int64)
         cand_t = np.empty(max_cand, dtype=np.int64)
@@ -514,6 +517,10 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                                 offsets[g, k, d] = x[vi, d] - grip_pos[b, g, frame, d]
                             inv_w[vi] = 0.0
                     held[g] = True
+                    a = grip_verts[b, g, 0]
+                    if a >= 0:
+                        for i in range(n_v):
+                            lra_limit[g, i] = math.sqrt((rest[i, 0] - rest[a, 0]) ** 2 + (rest[i, 1] - rest[a, 1]) ** 2)
                 elif held[g] and not on:
                     for k in range(n_k):
                         vi = grip_verts[b, g, k]
@@ -582,7 +589,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                                    a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
                 for g in range(n_g):
                     if held[g] and grip_verts[b, g, 0] >= 0:
-                        _long_range_attach(x, inv_w, rest, grip_verts[b, g, 0], n_grid)
+                        _long_range_attach(x, inv_w, lra_limit[g], grip_verts[b, g, 0], n_grid)
                 # A pair that started farther than thickness + twice the fastest motion since cannot
                 # touch yet: skip it without the closest-point test.
                 since_build += vmax_prev * h
