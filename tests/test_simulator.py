@@ -222,8 +222,31 @@ def test_candidate_rebuilds_are_counted():
     ep = fold_episode(t)
     on = ClothSimulator(t).run(ep.initial_vertices[None], ep.trajectory)
     off = ClothSimulator(t, step=StepParams(self_collision=False)).run(ep.initial_vertices[None], ep.trajectory)
-    assert 1 <= on.rebuilds[0] <= on.frames[0]
+    assert 1 <= on.rebuilds[0] <= on.frames[0] * ClothSimulator(t).step.substeps
     assert off.rebuilds[0] == 0
+
+
+def test_a_folded_cloth_carried_as_a_whole_keeps_its_candidate_list():
+    """The candidate list follows motion relative to the cloth's common translation: a two-layer cloth
+    held at every vertex and carried 0.3 m at 1 m/s needs no rebuild after the first (measured against
+    its start, every vertex moves 4 mm a frame, over half the 12 mm skin within two frames)."""
+    from trtm_bench.cloth.templates import square
+
+    t = square()
+    sim = ClothSimulator(t)
+    ep = fold_episode(t)
+    folded = sim.run(ep.initial_vertices[None], ep.trajectory)
+    assert folded.max_contacts[0] > 0 and count_crossings(folded.vertices[0], t.faces) == 0
+    n = 72  # 0.3 s
+    path = np.zeros((1, 1, n, 3))
+    path[0, 0, :, 0] = np.linspace(0.0, 0.3, n)
+    every = np.arange(t.n_vertices, dtype=np.int64)[None, None]
+    carry = GripperTrajectory(path, np.ones((1, 1, n), bool), every, sim.step.frame_dt, 0)
+    moved = ClothSimulator(t, settle_dist=0.0).run(folded.vertices, carry)
+    assert moved.ok.all() and moved.frames[0] == n
+    np.testing.assert_allclose(moved.vertices[0] - folded.vertices[0], np.tile([0.3, 0.0, 0.0], (t.n_vertices, 1)),
+                               atol=1e-9)
+    assert moved.rebuilds[0] == 1
 
 
 def test_with_strain_limit_is_the_same_simulator_with_another_threshold():
