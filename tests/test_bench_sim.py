@@ -35,6 +35,19 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     assert "profile paper" in format_table(report)
 
 
+def test_frame_breakdown_splits_a_frame_into_its_parts():
+    import numba
+
+    from trtm_bench.bench.generate import frame_breakdown
+
+    threads = numba.get_num_threads()
+    b = frame_breakdown("smaller_square", cloths=2)
+    assert numba.get_num_threads() == threads      # the one-core measurement gives the threads back
+    assert b["constraints_ms"] > 0 and b["rebuilds_per_frame"] > 0 and b["ms_per_rebuild"] > 0
+    assert b["constraints_ms"] < b["frame_ms"]
+    assert abs(b["constraints_ms"] + b["contacts_ms"] + b["rebuild_ms"] - b["frame_ms"]) < 1e-9
+
+
 def test_bench_model_reports_each_config(monkeypatch):
     import trtm_bench.bench.model as bm
     from trtm_bench.model.gnn import GNNConfig

@@ -66,7 +66,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 def cmd_bench_generate(args: argparse.Namespace) -> int:
     return _bench(args, "generate", batch=args.batch, samples=args.samples, image_size=args.image_size,
-                  device=args.device)
+                  device=args.device, breakdown=args.breakdown)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -232,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     b_gen.add_argument("--samples", type=int, default=None, help="samples per tier (default: one batch)")
     b_gen.add_argument("--image-size", type=int, default=224)
     b_gen.add_argument("--device", default="cpu")
+    b_gen.add_argument("--breakdown", action="store_true",
+                       help="also split one kernel frame into constraints, contacts and candidate rebuilds")
     b_gen.set_defaults(func=cmd_bench_generate)
     b_mod = bench_sub.add_parser("model", help="reconstruction ms per image and training samples/s")
     b_mod.add_argument("--json", help="write the full report here")

@@ -7,18 +7,73 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numba
+import numpy as np
 import yaml
 from tqdm import tqdm
 
+from trtm_bench.cloth import actions
+from trtm_bench.cloth.params import StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import get_template
-from trtm_bench.cloth.tiers import TIERS, simulate_tier
+from trtm_bench.cloth.tiers import TIERS, _initial_state, simulate_tier
+from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.data.generate import sample_seed
 from trtm_bench.render.raster import TopView, height_map
 
 
+def frame_breakdown(template: str = "template_square", cloths: int = 8, seed: int = 0) -> dict[str, float]:
+    """Where one frame of the compiled kernel goes, on one core: ms per frame of a fold programme.
+
+    Four runs of the same `cloths` fold programmes (full settle, no early stop): with and without
+    self-collision, at 1 and at the default substeps. Without self-collision the frame is the
+    constraint sweeps (and the per-vertex integration); the self-collision part c(s) = n(s) * t_build
+    + s * t_contact, with n(s) the measured rebuilds per frame, is solved for the cost of one rebuild
+    and of one substep's contact resolution.
+    """
+    tmpl = get_template(template)
+    base = ClothSimulator(tmpl)
+    xs, trajs = [], []
+    for k in range(cloths):
+        rng = np.random.default_rng([seed, k])
+        x, _ = _initial_state(base, rng)
+        traj, _ = actions.sample_fold(x, tmpl, rng, thickness=base.params.thickness)
+        xs.append(x)
+        trajs.append(traj)
+    x0, traj = np.stack(xs), GripperTrajectory.stack(trajs)
+    sub = base.step.substeps
+    ms, builds = {}, {}
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        for collide in (True, False):
+            for s in (1, sub):
+                sim = ClothSimulator(tmpl, step=StepParams(substeps=s, self_collision=collide), settle_dist=0.0)
+                sim.run(x0[:1], GripperTrajectory.stack(trajs[:1]))  # compiled outside the timing
+                start = time.perf_counter()
+                res = sim.run(x0, traj)
+                ms[(collide, s)] = 1000 * (time.perf_counter() - start) / res.frames.sum()
+                if collide:
+                    builds[s] = float(res.rebuilds.sum() / res.frames.sum())
+    finally:
+        numba.set_num_threads(threads)
+    c1 = ms[(True, 1)] - ms[(False, 1)]
+    c_full = ms[(True, sub)] - ms[(False, sub)]
+    det = builds[1] * sub - builds[sub]
+    if sub > 1 and abs(det) > 1e-9:
+        t_build = (c1 * sub - c_full) / det
+        t_contact = (c1 - builds[1] * t_build)
+    else:
+        t_build, t_contact = c1 / max(builds[1], 1e-9), 0.0
+    build_ms = builds[sub] * t_build
+    return {"frame_ms": float(ms[(True, sub)]), "constraints_ms": float(ms[(False, sub)]), "contacts_ms": float(sub * t_contact),
+            "rebuild_ms": float(build_ms), "rebuilds_per_frame": builds[sub], "ms_per_rebuild": float(t_build),
+            "substeps": sub, "cloths": cloths}
+
+
 def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224, device: str = "cpu",
-              params_file: str | Path = "params.yaml", template: str = "template_square") -> dict[str, Any]:
+              params_file: str | Path = "params.yaml", template: str = "template_square",
+              breakdown: bool = False) -> dict[str, Any]:
     """Samples/s of each tier at `batch`, render ms per image, and the hours each profile would take."""
     tmpl = get_template(template)
     sim = ClothSimulator(tmpl, device=device)
@@ -48,6 +103,8 @@ def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224
     out["image_size"] = image_size
     rate = len(TIERS) / sum(1.0 / t["samples_per_s"] for t in out["tiers"].values())
     out["samples_per_s_all_tiers"] = rate
+    if breakdown and device == "cpu":
+        out["frame_breakdown_one_core"] = frame_breakdown(template)
     if Path(params_file).exists():
         with open(params_file) as fh:
             profiles = (yaml.safe_load(fh) or {}).get("profiles", {})
@@ -63,4 +120,9 @@ def format_table(report: dict[str, Any]) -> str:
     lines.append(f"render {report['image_size']} px: {report['render_ms_per_image']:.2f} ms/image")
     for name, hours in report.get("projected_hours", {}).items():
         lines.append(f"profile {name}: {hours:.2f} h projected on this machine")
+    if "frame_breakdown_one_core" in report:
+        b = report["frame_breakdown_one_core"]
+        lines.append(f"one fold frame on one core: {b['frame_ms']:.3f} ms = constraints {b['constraints_ms']:.3f} + "
+                     f"contacts {b['contacts_ms']:.3f} + candidate rebuilds {b['rebuild_ms']:.3f} "
+                     f"({b['rebuilds_per_frame']:.2f} rebuilds a frame)")
     return "\n".join(lines)
