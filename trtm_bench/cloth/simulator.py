@@ -16,7 +16,6 @@ and a torch path for CUDA (`torch_backend`) that solves each constraint colour b
 from __future__ import annotations
 
 import copy
-
 import logging
 from dataclasses import dataclass
 
