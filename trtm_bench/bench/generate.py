@@ -16,7 +16,7 @@ from trtm_bench.cloth import actions
 from trtm_bench.cloth.params import StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import get_template
-from trtm_bench.cloth.tiers import TIERS, _initial_state, simulate_tier
+from trtm_bench.cloth.tiers import TIERS, initial_state, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.data.generate import sample_seed
 from trtm_bench.render.raster import TopView, height_map
@@ -36,7 +36,7 @@ def frame_breakdown(template: str = "template_square", cloths: int = 8, seed: in
     xs, trajs = [], []
     for k in range(cloths):
         rng = np.random.default_rng([seed, k])
-        x, _ = _initial_state(base, rng)
+        x, _ = initial_state(base, rng)
         traj, _ = actions.sample_fold(x, tmpl, rng, thickness=base.params.thickness)
         xs.append(x)
         trajs.append(traj)

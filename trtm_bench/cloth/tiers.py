@@ -56,7 +56,7 @@ class TierBatch:
     rejected: list[tuple[int, int, str]] = field(default_factory=list)
 
 
-def _initial_state(sim: ClothSimulator, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+def initial_state(sim: ClothSimulator, rng: np.random.Generator) -> tuple[np.ndarray, float]:
     """A flat cloth on the table, centred, turned by a uniform yaw."""
     yaw = float(rng.uniform(0, 2 * np.pi))
     c, s = np.cos(yaw), np.sin(yaw)
@@ -98,7 +98,7 @@ def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts
         rngs = {i: np.random.default_rng([int(seeds[i]), int(attempts[i])]) for i in todo}
         state, params = {}, {i: [] for i in todo}
         for i in todo:
-            state[i], yaw = _initial_state(sim, rngs[i])
+            state[i], yaw = initial_state(sim, rngs[i])
             params[i].append({"action": "initial", "yaw_rad": yaw})
         for stage in stages:
             trajs = []
