@@ -62,7 +62,7 @@ def frame_breakdown(template: str = "template_square", cloths: int = 8, seed: in
     det = builds[1] * sub - builds[sub]
     if sub > 1 and abs(det) > 1e-9:
         t_build = (c1 * sub - c_full) / det
-        t_contact = (c1 - builds[1] * t_build)
+        t_contact = c1 - builds[1] * t_build
     else:
         t_build, t_contact = c1 / max(builds[1], 1e-9), 0.0
     build_ms = builds[sub] * t_build

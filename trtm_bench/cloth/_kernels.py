@@ -550,7 +550,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                         if m2 > moved2:
                             moved2 = m2
                     if n_builds == 0 or math.sqrt(moved2) + vmax_prev * h > 0.5 * skin:
-                        # The skin follows the fastest vertex: four to six frames of its motion.
+                        # The skin follows the fastest vertex: six frames of its motion plus 3 mm, up to the margin.
                         skin = min(margin, max(1e-3, 6.0 * vmax_prev * frame_dt + 3e-3))
                         radius_vt = thickness + skin
                         n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,

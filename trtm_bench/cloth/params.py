@@ -113,7 +113,7 @@ class StepParams:
         frame_dt: duration of one frame (the rate at which trajectories are sampled), s.
         substeps: solver substeps per frame (one constraint iteration each, XPBD small steps).
         collision_margin: the largest skin of the self-collision candidate list beyond the
-            thickness, m; the skin adapts to the fastest vertex (four frames of its motion) up
+            thickness, m; the skin adapts to the fastest vertex (six frames of its motion plus 3 mm) up
             to this bound, which must exceed what two vertices approach each other in a frame.
         self_collision: whether to resolve cloth-cloth contact.
     """
