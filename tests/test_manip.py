@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,7 +18,9 @@ from trtm_bench.manip.metrics import (
     silhouette_similarity,
     target_vertices,
 )
+from trtm_bench.manip.policies import RandomPairPolicy
 from trtm_bench.manip.querying import (
+    MIN_PICK_SEPARATION_M,
     QueryingError,
     load_querying,
     query_pair,
@@ -116,6 +119,31 @@ def test_query_pair_takes_the_first_level_with_a_visible_pair():
     assert query_pair(levels, vis, counts) == ((0, 24), 1)
     vis[:] = False
     assert query_pair(levels, vis, counts) == ((4, 24), -1)
+
+
+def test_dual_arm_picks_closer_than_two_grippers_are_passed_over(template):
+    levels = [[[0, 4]], [[0, 24]], [[4, 24]]]
+    vis = np.ones(25, bool)
+    counts = np.full(25, 20)
+    pos = np.zeros((25, 3))
+    pos[4, 0] = MIN_PICK_SEPARATION_M - 0.01  # groups 0 and 4 folded onto each other
+    pos[24, 0] = 0.25
+    assert query_pair(levels, vis, counts) == ((0, 4), 0)  # without positions: the list alone
+    assert query_pair(levels, vis, counts, pos) == ((0, 24), 1)
+    vis[:] = False  # nothing visible: the fallback still prefers a pair the grippers can hold
+    assert query_pair(levels, vis, counts, pos) == ((0, 24), -1)
+    assert query_pair([[[0, 4]]], np.ones(25, bool), counts, pos) == ((0, 4), 0)  # no pair apart: the list's
+    # The random floor draws only pairs the grippers can hold.
+    members = G.group_members(template)
+    x = np.zeros((1, template.n_vertices, 3))
+    x[0, :, :2] = template.vertices_rest[:, :2]
+    far = np.isin(np.arange(template.n_vertices), members[24])
+    x[0, ~far, :2] *= 0.1  # all but one corner group crumpled into a 3 cm patch
+    view = SimpleNamespace(vertices=x, visible=np.ones((1, template.n_vertices), bool))  # what a policy reads
+    choices = [c for seed in range(20) for c in RandomPairPolicy(template).choose(view, np.random.default_rng(seed))]
+    assert all(24 in c.pair for c in choices)
+    assert all(np.linalg.norm(c.picks[0] - c.picks[1]) >= MIN_PICK_SEPARATION_M for c in choices)
+    assert any(c.pair[0] == 24 for c in choices) and any(c.pair[1] == 24 for c in choices)  # either order
 
 
 def test_querying_file_errors_name_the_file(tmp_path, template):

@@ -265,3 +265,26 @@ def test_body_placement_reaches_the_action_workspace():
     for action in ("fling", "pick_place", "drag"):
         assert near[f"{action}_reached"] >= 0.95, near
         assert far[f"{action}_reached"] < 0.5, far
+
+
+def test_the_second_arm_is_solved_against_the_first(robot, cloth):
+    """The diagonal flip of the flat cloth (the triangle's pair): with each arm solved on its own, the
+    first-frame branches (drawn from seeded restarts) put the arms into each other for some seeds;
+    ranked by the frames touching the other arm, the same assignment never touches."""
+    from trtm_bench.manip.groups import group_members, group_positions
+
+    template, vertices = cloth
+    pos = group_positions(vertices[None], group_members(template))[0]
+    a, b = order_fling_picks(robot, pos[0, :2], pos[24, :2])
+    traj = fling(vertices, template, a, b)[0]
+    touched = 0
+    with BulletRobot(robot, stride=8) as bullet:
+        for seed in range(4):
+            alone = solve_gripper_trajectory(robot, traj, seed=seed)
+            hits = bullet.arm_frames(alone.q)
+            assert hits == bullet.check_trajectory(alone.q).arm_frames  # the arm-arm half of the check
+            touched += bool(hits)
+            together = solve_gripper_trajectory(robot, traj, arms=alone.arms, seed=seed, checker=bullet)
+            assert together.report.ok, together.report.messages
+            assert together.collisions.ok and bullet.arm_frames(together.q) == []
+    assert touched >= 1

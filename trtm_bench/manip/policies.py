@@ -20,7 +20,7 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import query_pair
+from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, query_pair
 
 
 @dataclass
@@ -47,12 +47,15 @@ def _groups(view: View, members: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 
 class QueryingPolicy:
-    """Ours (dual-arm): the first level of the target's querying list with a visible pair."""
+    """Ours (dual-arm): the first level of the target's querying list with a visible pair whose picks
+    are at least `min_separation` m apart (see `querying.query_pair`)."""
 
     name = "ours"
     pick_order_free = True  # a listed pair is unordered: the trials may flip it either way
 
-    def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate) -> None:
+    def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate,
+                 min_separation: float = MIN_PICK_SEPARATION_M) -> None:
+        self.min_separation = float(min_separation)
         try:
             self.levels = lists["targets"][target]["levels"]
         except KeyError:
@@ -65,20 +68,22 @@ class QueryingPolicy:
         pos, vis, counts = _groups(view, self.members)
         out = []
         for b in range(len(pos)):
-            (i, j), level = query_pair(self.levels, vis[b], counts[b])
+            (i, j), level = query_pair(self.levels, vis[b], counts[b], pos[b], self.min_separation)
             out.append(Choice(np.stack([pos[b, i, :2], pos[b, j, :2]]), (i, j), pos[b], vis[b],
                               {"level": level, "n_visible_groups": int(vis[b].sum())}))
         return out
 
 
 class RandomPairPolicy:
-    """The floor (dual-arm): two distinct visible groups drawn uniformly (any two if fewer are visible)."""
+    """The floor (dual-arm): two distinct visible groups drawn uniformly (any two if fewer are visible)
+    among the pairs whose picks are at least `min_separation` m apart (any pair if none is)."""
 
     name = "random"
     pick_order_free = True
 
-    def __init__(self, template: ClothTemplate) -> None:
+    def __init__(self, template: ClothTemplate, min_separation: float = MIN_PICK_SEPARATION_M) -> None:
         self.members = G.group_members(template)
+        self.min_separation = float(min_separation)
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
         pos, vis, _ = _groups(view, self.members)
@@ -87,7 +92,11 @@ class RandomPairPolicy:
             pool = np.flatnonzero(vis[b])
             if len(pool) < 2:
                 pool = np.arange(len(self.members))
-            i, j = (int(g) for g in rng.choice(pool, size=2, replace=False))
+            pairs = np.array([(i, j) for k, i in enumerate(pool) for j in pool[k + 1:]])
+            gap = np.linalg.norm(pos[b, pairs[:, 0], :2] - pos[b, pairs[:, 1], :2], axis=1)
+            if (gap >= self.min_separation).any():
+                pairs = pairs[gap >= self.min_separation]
+            i, j = (int(g) for g in pairs[rng.integers(len(pairs))][rng.permutation(2)])
             out.append(Choice(np.stack([pos[b, i, :2], pos[b, j, :2]]), (i, j), pos[b], vis[b],
                               {"n_visible_groups": int(vis[b].sum())}))
         return out

@@ -43,6 +43,11 @@ FORMAT = "trtm-bench querying list"
 VERSION = 1
 # The fling of the trials and lists: the action's defaults (a 0.6 m/s swing, see `FlingRanges`).
 MANIP_FLING = actions.FlingRanges()
+# Dual-arm picks closer than this (m, xy) are not taken: the two grippers (8 x 4.5 cm bases on wrists of
+# 7-8 cm) would hold each other. On 60 rectangle trials with the YuMi every pair of picks under 7.5 cm
+# apart (9, adjacent groups of the list's lower levels on crumpled cloths) had the arms touching; the
+# value network's narrowest fling grasps 12 cm apart.
+MIN_PICK_SEPARATION_M = 0.10
 # The single-arm drag of every policy here. The default release height (0.01 m) drives the held patch
 # into cloth already lying at the place point and breaks the solver (strain > 0.5) on some crumpled
 # cloths; releasing at 0.02 m does not.
@@ -240,22 +245,32 @@ def load_querying(path: str | Path, template: ClothTemplate | None = None) -> di
     return data
 
 
-def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray) -> tuple[tuple[int, int], int]:
+def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray,
+               positions: np.ndarray | None = None,
+               min_separation: float = MIN_PICK_SEPARATION_M) -> tuple[tuple[int, int], int]:
     """The pair to flip through and its level: the first level holding a pair of two visible groups,
     and there the pair with the most visible member vertices. With no such pair anywhere, the pair
-    of the list with the most visible members (level -1).
+    of the list with the most visible members (level -1). With the groups' `positions`, pairs whose
+    two picks lie closer than `min_separation` (m, xy) are passed over (two grippers cannot pinch
+    that close), unless no pair of the list is that far apart.
 
-    Shapes: visible `[G]` bool, counts `[G]` int.
+    Shapes: visible `[G]` bool, counts `[G]` int, positions `[G, 2+]` m.
     """
-    for k, level in enumerate(levels):
-        best, best_count = None, -1
-        for i, j in level:
-            if visible[i] and visible[j] and counts[i] + counts[j] > best_count:
-                best, best_count = (i, j), counts[i] + counts[j]
-        if best is not None:
-            return best, k
     flat = [tuple(p) for level in levels for p in level]
     if not flat:
         raise ValueError("query_pair: the querying list is empty")
-    i, j = max(flat, key=lambda p: counts[p[0]] + counts[p[1]])
+    apart = np.ones((len(visible), len(visible)), dtype=bool)
+    if positions is not None and min_separation > 0:
+        xy = np.asarray(positions, float)[:, :2]
+        apart = np.linalg.norm(xy[:, None] - xy[None], axis=-1) >= min_separation
+        if not any(apart[i, j] for i, j in flat):
+            apart[:] = True
+    for k, level in enumerate(levels):
+        best, best_count = None, -1
+        for i, j in level:
+            if visible[i] and visible[j] and apart[i, j] and counts[i] + counts[j] > best_count:
+                best, best_count = (i, j), counts[i] + counts[j]
+        if best is not None:
+            return best, k
+    i, j = max(flat, key=lambda p: (bool(apart[p[0], p[1]]), counts[p[0]] + counts[p[1]]))
     return (int(i), int(j)), -1

@@ -155,6 +155,24 @@ class BulletRobot:
         t, a = self.collisions(q, margin=horizon)
         return (min((d for _, d in t), default=horizon), min((d for _, d in a), default=horizon))
 
+    def arm_frames(self, q: np.ndarray, margin: float | None = None, stride: int | None = None) -> list[int]:
+        """Frames of `q [T, nq]` (every `stride`-th and the last) where a link of one arm is closer than
+        `margin` m to the other arm; the arm-arm half of `check_trajectory`, stopping at a frame's first hit."""
+        pb = self._pb
+        q = np.asarray(q, float)
+        margin = self.margin if margin is None else float(margin)
+        stride = self.stride if stride is None else int(stride)
+        hits = []
+        for k in sorted(set(range(0, len(q), max(1, stride))) | {len(q) - 1}):
+            self.set(q[k])
+            pb.performCollisionDetection(physicsClientId=self.client)
+            if any(pt[8] < margin
+                   for a in self.arm_links["r"] for b in self.arm_links["l"]
+                   for pt in pb.getClosestPoints(self.body, self.body, max(margin, 0.0), linkIndexA=a, linkIndexB=b,
+                                                 physicsClientId=self.client)):
+                hits.append(k)
+        return hits
+
     def check_trajectory(self, q: np.ndarray, margin: float | None = None,
                          stride: int | None = None) -> CollisionReport:
         """Collisions along `q [T, nq]`, every `stride`-th frame and the last; `margin` m of clearance asked."""

@@ -277,12 +277,12 @@ def solve_trajectory(robot: YuMi, gripper_positions: np.ndarray, frame_dt: float
         arms = tuple(arms)
         if len(arms) != g or any(a not in ARMS for a in arms) or len(set(arms)) != g:
             raise ValueError(f"solve_trajectory: arms must name {g} distinct arms of {ARMS}, got {arms}")
-        return _checked(_solve_assigned(robot, pos, frame_dt, arms, act, options, seed), checker)
+        return _checked(_solve_assigned(robot, pos, frame_dt, arms, act, options, seed, checker), checker)
     first = default_arms(pos[0])
-    best = _checked(_solve_assigned(robot, pos, frame_dt, first, act, options, seed), checker)
+    best = _checked(_solve_assigned(robot, pos, frame_dt, first, act, options, seed, checker), checker)
     if not best.report.ok or (best.collisions is not None and not best.collisions.ok):
         swapped = tuple("l" if a == "r" else "r" for a in first)
-        other = _checked(_solve_assigned(robot, pos, frame_dt, swapped, act, options, seed), checker)
+        other = _checked(_solve_assigned(robot, pos, frame_dt, swapped, act, options, seed, checker), checker)
         if _rank(other, options.max_grasp_tilt_deg) < _rank(best, options.max_grasp_tilt_deg):
             best = other
     return best
@@ -303,8 +303,36 @@ def _rank(jt: JointTrajectory, max_tilt_deg: float) -> tuple[int, int, int, int]
     return (sum(r.unreached), hits, r.discontinuities, sum(d > max_tilt_deg for d in r.grasp_tilt_deg))
 
 
+def _arm_candidates(robot: YuMi, ik: ArmIK, arm: str, targets: np.ndarray, opts: TrajectoryOptions,
+                    frame_dt: float, hits: Any = None) -> list[tuple[tuple, tuple]]:
+    """One arm's solutions along `targets [T, 3]`, one per first-frame branch, as `(rank, solution)`
+    best first. The rank is `_arm_rank`'s; with `hits(solution) -> int` (frames touching the other
+    arm) that count comes right after the unreached frames. The search stops at a solution with
+    nothing against it, or when the target is out of reach whatever the branch."""
+    a = robot.arms[arm]
+    vmax = a.velocity * opts.velocity_scale
+    found: list[tuple[tuple, tuple]] = []
+    for q_first in _first_frames(ik, targets[0], robot.home[a.idx_q], opts):
+        cand = _repair_jumps(ik, targets, opts, _solve_arm(ik, targets, opts, q_first, frame_dt), vmax, frame_dt)
+        rank = _arm_rank(cand, vmax, frame_dt, opts)
+        if hits is not None:
+            rank = (rank[0], hits(cand), *rank[1:])
+        found.append((rank, cand))
+        if not any(rank[:-1]):
+            break
+        if rank[0] and all(r in ("", "beyond_reach") for r in cand[4]) and not any(rank[1:-1]):
+            break  # out of reach whatever the branch: another first frame cannot help
+    found.sort(key=lambda f: f[0])
+    return found
+
+
 def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[str, ...], act: np.ndarray,
-                    opts: TrajectoryOptions, seed: int) -> JointTrajectory:
+                    opts: TrajectoryOptions, seed: int, checker: Any = None) -> JointTrajectory:
+    """Both arms along their grippers' paths. Without a `checker` each arm is solved on its own. With
+    one (and two grippers) the branches are chosen together: the second arm's solutions are ranked by
+    the frames at which they touch the first arm's trajectory (after unreached frames, before jumps
+    and tilted grasps, as `_rank` orders assignments), and where the best still touches, the first
+    arm's other branches are tried against it."""
     n, g, _ = pos.shape
     q = np.repeat(robot.home[None], n, axis=0)
     ok = np.zeros((n, g), bool)
@@ -312,23 +340,34 @@ def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[s
     tilt = np.zeros((n, g))
     reasons = [[""] * g for _ in range(n)]
     for gi, arm in enumerate(arms):
-        ik = ArmIK(robot, arm, opts.ik, seed=seed + gi)
-        a = robot.arms[arm]
-        vmax = a.velocity * opts.velocity_scale
-        best = None
-        for q_first in _first_frames(ik, pos[0, gi], robot.home[a.idx_q], opts):
-            cand = _repair_jumps(ik, pos[:, gi], opts, _solve_arm(ik, pos[:, gi], opts, q_first, frame_dt),
-                                 vmax, frame_dt)
-            rank = _arm_rank(cand, vmax, frame_dt, opts)
-            if best is None or rank < best[0]:
-                best = (rank, cand)
-            if rank[:3] == (0, 0, 0):
-                break
-            if rank[0] and all(r in ("", "beyond_reach") for r in cand[4]) and rank[1:3] == (0, 0):
-                break  # out of reach whatever the branch: another first frame cannot help
-        qa, ok[:, gi], err[:, gi], tilt[:, gi], rs = best[1]
-        q[:, a.idx_q] = qa
-        q[:, a.finger_idx_q] = np.where(act[:, gi], 0.0, FINGER_TRAVEL)[:, None]
+        q[:, robot.arms[arm].finger_idx_q] = np.where(act[:, gi], 0.0, FINGER_TRAVEL)[:, None]
+    iks = [ArmIK(robot, arm, opts.ik, seed=seed + gi) for gi, arm in enumerate(arms)]
+    if checker is None or g != 2:
+        chosen = [_arm_candidates(robot, iks[gi], arm, pos[:, gi], opts, frame_dt)[0][1] for gi, arm in enumerate(arms)]
+    else:
+        def touching(sol0: tuple, sol1: tuple) -> int:
+            both = q.copy()
+            both[:, robot.arms[arms[0]].idx_q] = sol0[0]
+            both[:, robot.arms[arms[1]].idx_q] = sol1[0]
+            return len(checker.arm_frames(both))
+
+        def pair_rank(plain: tuple, ranked: tuple) -> tuple:
+            """Unreached frames of both, touching frames, then both arms' jumps, tilted grasps, slow-down."""
+            return (plain[0] + ranked[0], ranked[1], *(x + y for x, y in zip(plain[1:], ranked[2:])))
+
+        rank0, sol0 = _arm_candidates(robot, iks[0], arms[0], pos[:, 0], opts, frame_dt)[0]
+        rank1, sol1 = _arm_candidates(robot, iks[1], arms[1], pos[:, 1], opts, frame_dt,
+                                      hits=lambda s: touching(sol0, s))[0]
+        chosen, best = [sol0, sol1], pair_rank(rank0, rank1)
+        if rank1[1]:  # still touching: the first arm's branches against the second arm's choice
+            again = ArmIK(robot, arms[0], opts.ik, seed=seed)
+            r0, s0 = _arm_candidates(robot, again, arms[0], pos[:, 0], opts, frame_dt,
+                                     hits=lambda s: touching(s, sol1))[0]
+            plain1 = (rank1[0], *rank1[2:])
+            if pair_rank(plain1, r0) < best:
+                chosen = [s0, sol1]
+    for gi, arm in enumerate(arms):
+        q[:, robot.arms[arm].idx_q], ok[:, gi], err[:, gi], tilt[:, gi], rs = chosen[gi]
         for k in range(n):
             reasons[k][gi] = rs[k]
     tcp = robot.tcp_positions(q)  # [T, 2, 3] in ARMS order
