@@ -7,8 +7,10 @@ from above; the position is what must be met) and the elbows are pushed outwards
 (arms folded across each other collide). The first frame, which decides the branch, is tried from a few
 distinct solutions (grasp pointing down, elbow furthest out first); where the followed branch still
 runs into a joint stop and jumps, a backward pass from the branch after the jump often gives a
-continuous trajectory (`_repair_jumps`). With two grippers the swapped arm assignment is tried when
-the first one fails. Nothing is clipped: a frame whose target is not reached keeps the
+continuous trajectory (`_repair_jumps`). With two grippers and a collision checker the arms are
+solved against each other: the second arm's branches are ranked by the frames at which they touch
+the first arm's trajectory, then the first arm's against the second's (`_solve_assigned`); the
+swapped arm assignment is tried when the first one fails or collides. Nothing is clipped: a frame whose target is not reached keeps the
 best in-limit solution, is marked `ok = False` with its reason, and `reached` holds where the gripper
 actually is (forward kinematics of `q`), so the cloth can be re-simulated following the robot.
 
@@ -36,7 +38,10 @@ class TrajectoryOptions:
     """How a gripper programme becomes a joint trajectory.
 
     ik: solver settings (no posture pull and a slow wrist correction: both would move the joints
-    faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept;
+    faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept
+    (the search stops at one with nothing against it; on 167 replayed trial flings, 6 instead of 3
+    left 4 instead of 7 with the arms touching and 10 instead of 17 with a joint jump, for ~20 % more
+    solve time);
     repairs: backward passes that try to remove an IK branch switch (see `_repair_jumps`);
     grasp_restarts: starts tried at the first frame and where a warm start fails;
     stretch_restarts: starts per frame inside a stretch of unreached frames (they rarely help);
@@ -47,7 +52,7 @@ class TrajectoryOptions:
     """
 
     ik: IKOptions = field(default_factory=lambda: IKOptions(posture_gain=0.0, soft_axis_rate=0.01, elbow_gain=0.02))
-    attempts: int = 3
+    attempts: int = 6
     repairs: int = 3
     grasp_restarts: int = 16
     stretch_restarts: int = 0
