@@ -45,8 +45,8 @@ VERSION = 1
 MANIP_FLING = actions.FlingRanges()
 # Dual-arm picks closer than this (m, xy) are not taken: the two grippers (8 x 4.5 cm bases on wrists of
 # 7-8 cm) would hold each other. On 60 rectangle trials with the YuMi every pair of picks under 7.5 cm
-# apart (9, adjacent groups of the list's lower levels on crumpled cloths) had the arms touching; the
-# value network's narrowest fling grasps 12 cm apart.
+# apart (9, mostly adjacent groups of the list's lower levels on crumpled cloths) had the arms touching;
+# the value network's narrowest fling grasps 12 cm apart.
 MIN_PICK_SEPARATION_M = 0.10
 # The single-arm drag of every policy here. The default release height (0.01 m) drives the held patch
 # into cloth already lying at the place point and breaks the solver (strain > 0.5) on some crumpled

@@ -10,9 +10,10 @@ runs into a joint stop and jumps, a backward pass from the branch after the jump
 continuous trajectory (`_repair_jumps`). With two grippers and a collision checker the arms are
 solved against each other: the second arm's branches are ranked by the frames at which they touch
 the first arm's trajectory, then the first arm's against the second's (`_solve_assigned`); the
-swapped arm assignment is tried when the first one fails or collides. Nothing is clipped: a frame whose target is not reached keeps the
-best in-limit solution, is marked `ok = False` with its reason, and `reached` holds where the gripper
-actually is (forward kinematics of `q`), so the cloth can be re-simulated following the robot.
+swapped arm assignment is tried when the first one fails or collides. Nothing is clipped: a frame
+whose target is not reached keeps the best in-limit solution, is marked `ok = False` with its reason,
+and `reached` holds where the gripper actually is (forward kinematics of `q`), so the cloth can be
+re-simulated following the robot.
 
 Time scaling: the programme's frames come every `frame_dt`; where a frame-to-frame joint step would
 exceed a velocity limit (times `velocity_scale`), that step is stretched to the limit, so `t` is the
