@@ -20,7 +20,7 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, query_pair
+from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, pick_separated, query_pair
 
 
 @dataclass
@@ -92,11 +92,10 @@ class RandomPairPolicy:
             pool = np.flatnonzero(vis[b])
             if len(pool) < 2:
                 pool = np.arange(len(self.members))
-            pairs = np.array([(i, j) for k, i in enumerate(pool) for j in pool[k + 1:]])
-            gap = np.linalg.norm(pos[b, pairs[:, 0], :2] - pos[b, pairs[:, 1], :2], axis=1)
-            if (gap >= self.min_separation).any():
-                pairs = pairs[gap >= self.min_separation]
-            i, j = (int(g) for g in pairs[rng.integers(len(pairs))][rng.permutation(2)])
+            apart = pick_separated(pos[b], self.min_separation)
+            pairs = [(i, j) for k, i in enumerate(pool) for j in pool[k + 1:]]
+            pairs = [p for p in pairs if apart[p]] or pairs
+            i, j = (int(g) for g in np.array(pairs[rng.integers(len(pairs))])[rng.permutation(2)])
             out.append(Choice(np.stack([pos[b, i, :2], pos[b, j, :2]]), (i, j), pos[b], vis[b],
                               {"n_visible_groups": int(vis[b].sum())}))
         return out

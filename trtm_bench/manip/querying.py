@@ -245,6 +245,15 @@ def load_querying(path: str | Path, template: ClothTemplate | None = None) -> di
     return data
 
 
+def pick_separated(positions: np.ndarray, min_separation: float = MIN_PICK_SEPARATION_M) -> np.ndarray:
+    """Which pairs of groups two grippers can pinch: xy distance >= `min_separation` m.
+
+    Shapes: positions `[G, 2+]` m -> `[G, G]` bool.
+    """
+    xy = np.asarray(positions, float)[:, :2]
+    return np.linalg.norm(xy[:, None] - xy[None], axis=-1) >= min_separation
+
+
 def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray,
                positions: np.ndarray | None = None,
                min_separation: float = MIN_PICK_SEPARATION_M) -> tuple[tuple[int, int], int]:
@@ -260,9 +269,8 @@ def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.nd
     if not flat:
         raise ValueError("query_pair: the querying list is empty")
     apart = np.ones((len(visible), len(visible)), dtype=bool)
-    if positions is not None and min_separation > 0:
-        xy = np.asarray(positions, float)[:, :2]
-        apart = np.linalg.norm(xy[:, None] - xy[None], axis=-1) >= min_separation
+    if positions is not None:
+        apart = pick_separated(positions, min_separation)
         if not any(apart[i, j] for i, j in flat):
             apart[:] = True
     for k, level in enumerate(levels):

@@ -41,8 +41,8 @@ class TrajectoryOptions:
     ik: solver settings (no posture pull and a slow wrist correction: both would move the joints
     faster than the gripper asks); attempts: first-frame solutions followed to the end, the best kept
     (the search stops at one with nothing against it; on 167 replayed trial flings, 6 instead of 3
-    left 4 instead of 7 with the arms touching and 10 instead of 17 with a joint jump, for ~20 % more
-    solve time);
+    left 4 instead of 7 with the arms touching and 10 instead of 17 with a joint jump; the replay,
+    re-simulating the cloths included, took 398 s instead of 331 s);
     repairs: backward passes that try to remove an IK branch switch (see `_repair_jumps`);
     grasp_restarts: starts tried at the first frame and where a warm start fails;
     stretch_restarts: starts per frame inside a stretch of unreached frames (they rarely help);
@@ -365,7 +365,7 @@ def _solve_assigned(robot: YuMi, pos: np.ndarray, frame_dt: float, arms: tuple[s
         rank1, sol1 = _arm_candidates(robot, iks[1], arms[1], pos[:, 1], opts, frame_dt,
                                       hits=lambda s: touching(sol0, s))[0]
         chosen, best = [sol0, sol1], pair_rank(rank0, rank1)
-        if rank1[1]:  # still touching: the first arm's branches against the second arm's choice
+        if rank1[1]:  # still touching: the first arm's branches, searched afresh, against the second's choice
             again = ArmIK(robot, arms[0], opts.ik, seed=seed)
             r0, s0 = _arm_candidates(robot, again, arms[0], pos[:, 0], opts, frame_dt,
                                      hits=lambda s: touching(s, sol1))[0]
