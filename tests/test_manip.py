@@ -23,6 +23,7 @@ from trtm_bench.manip.querying import (
     MIN_PICK_SEPARATION_M,
     QueryingError,
     load_querying,
+    query_candidates,
     query_pair,
 )
 from trtm_bench.manip.trials import bootstrap_ci
@@ -146,6 +147,56 @@ def test_dual_arm_picks_closer_than_two_grippers_are_passed_over(template):
     assert any(c.pair[0] == 24 for c in choices) and any(c.pair[1] == 24 for c in choices)  # either order
 
 
+def test_query_candidates_rank_as_query_pair_does():
+    levels = [[[0, 4], [4, 24], [0, 20]], [[0, 24]], [[20, 24]]]
+    vis = np.ones(25, bool)
+    counts = np.full(25, 20)
+    counts[24] = 25
+    pos = np.zeros((25, 3))
+    pos[[4, 20, 24], 0] = [0.25, 0.05, 0.25]  # group 20 too close to group 0 for two grippers
+    pos[24, 1] = 0.25
+    got = query_candidates(levels, vis, counts, pos)
+    assert got == [((4, 24), 0), ((0, 4), 0), ((0, 24), 1), ((20, 24), 2)]
+    assert got[0] == query_pair(levels, vis, counts, pos)
+    assert query_candidates(levels, vis, counts, pos, k=2) == got[:2]
+    vis[24] = False
+    assert query_candidates(levels, vis, counts, pos) == [((0, 4), 0)]
+    vis[:] = False
+    assert query_candidates(levels, vis, counts, pos) == [query_pair(levels, vis, counts, pos)]
+
+
+def test_rollout_policy_takes_the_best_simulated_candidate(querying, template):
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.manip.observe import GroundTruthSource
+    from trtm_bench.manip.policies import QueryingPolicy, RolloutQueryingPolicy
+    from trtm_bench.manip.querying import MANIP_FLING, action_simulator, flip_programmes
+
+    sim = ClothSimulator(template)
+    lists = load_querying(querying, template)
+    x = simulate_tier(sim, "drag", [7_000_000]).vertices
+    view = GroundTruthSource(template, noise=None)(x, np.random.default_rng(0))
+    policy = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=3)
+    choice = policy.choose(view, np.random.default_rng(0))[0]
+    # every candidate flipped on its own from the same cloth: the policy kept the best of them
+    ours = QueryingPolicy(lists, "triangle", template)
+    pos = G.group_positions(x, ours.members)[0]
+    counts = G.group_visible_counts(view.visible, ours.members)[0]
+    cands = query_candidates(ours.levels, counts >= G.MIN_VISIBLE, counts, pos, k=3)
+    assert len(cands) == 3 == choice.info["n_candidates"]
+    assert cands[0][0] == ours.choose(view, np.random.default_rng(0))[0].pair
+    picks = np.stack([[pos[i, :2], pos[j, :2]] for (i, j), _ in cands])
+    start = np.repeat(x, 3, axis=0)
+    end = action_simulator(sim).run(start, flip_programmes(start, template, picks, MANIP_FLING)).vertices
+    scores = silhouette_similarity(end, template, "triangle")
+    assert int(np.argmax(scores)) != 0  # on this cloth the list's first pair is not the best flip
+    assert choice.pair == cands[int(np.argmax(scores))][0] and choice.info["rank"] == int(np.argmax(scores))
+    assert choice.info["predicted"] == pytest.approx(float(scores.max()), abs=1e-6)
+    assert np.array_equal(choice.picks, picks[int(np.argmax(scores))])
+    with pytest.raises(ValueError, match="candidates"):
+        RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=0)
+
+
 def test_querying_file_errors_name_the_file(tmp_path, template):
     bad = tmp_path / "q.json"
     bad.write_text("{not json")
@@ -226,6 +277,20 @@ def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
     from trtm_bench.log.read import read_mcap
 
     assert read_mcap(out / "episodes" / "drag" / "00000.mcap").message_counts["/meshes/reconstructed"] == 2
+
+
+def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying):
+    out = tmp_path / "rollout"
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
+                 "--count", "2", "--tiers", "drag", "--querying", str(querying), "--out", str(out)]) == 0
+    rows = _check_run(out, 1, True)
+    for r in rows:
+        assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0
+        assert r["picks_swapped_1"] == "False"  # the policy ordered its picks for the robot itself
+    assert json.loads((out / "spec.json").read_text())["candidates"] == 2
+    with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it
+        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
+              "--count", "2", "--tiers", "drag", "--querying", str(querying), "--out", str(out)])
 
 
 def test_value_net_and_random_dual_arm(tmp_path):

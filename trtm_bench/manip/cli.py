@@ -85,10 +85,12 @@ def make_source(mesh: str, template, checkpoint: str | None, noise: str | None, 
 def _spec(args: argparse.Namespace, kind: str, target: str):
     from trtm_bench.manip.trials import TrialSpec
 
+    extra = {"checkpoint": args.checkpoint, "noise": args.noise}
+    if args.policy == "rollout":
+        extra["candidates"] = args.candidates
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
-                     extra={"checkpoint": args.checkpoint, "noise": args.noise}, robot=args.robot,
-                     retime=args.retime)
+                     extra=extra, robot=args.robot, retime=args.retime)
 
 
 def _report(out: str, summary: dict) -> None:
@@ -118,7 +120,7 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
     template = get_template(args.template)
     fling = fling_ranges(json.loads(args.fling) if args.fling else None)
     source = make_source(args.mesh, template, args.checkpoint, args.noise, args.test_rotations)
-    if args.policy == "ours":
+    if args.policy in ("ours", "rollout"):
         path = _need(args.querying, "querying list", "trtm-bench trial querying")
         lists = load_querying(path, template)
         if lists.get("fling") != asdict(fling):
@@ -126,16 +128,24 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
                              f"{asdict(fling)} (pass the list's --fling, or remake the list)")
         from trtm_bench.manip.querying import pick_order_name
 
-        want = "pair"
+        want, yumi = "pair", None
         if args.robot:
             from trtm_bench.robot import YuMi
 
-            want = pick_order_name(YuMi())
+            yumi = YuMi()
+            want = pick_order_name(yumi)
         if lists.get("pick_order", "pair") != want:
             raise SystemExit(f"{path}: field pick_order {lists.get('pick_order', 'pair')!r} is not the pick order of "
                              f"these trials {want!r} (make the list with{'out' if args.robot else ''} "
                              f"--no-robot, or run the trials with{'out' if not args.robot else ''} it)")
-        policy = QueryingPolicy(lists, args.target, template)
+        if args.policy == "ours":
+            policy = QueryingPolicy(lists, args.target, template)
+        else:
+            from trtm_bench.cloth.simulator import ClothSimulator
+            from trtm_bench.manip.policies import RolloutQueryingPolicy
+
+            policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
+                                           candidates=args.candidates, robot=yumi)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
     else:
@@ -220,7 +230,10 @@ def register(sub) -> None:
 
     da = tsub.add_parser("dual-arm", help="grasp-hang-and-flip trials towards a target")
     da.add_argument("--target", choices=("flat", "triangle", "rectangle"), required=True)
-    da.add_argument("--policy", choices=("ours", "random", "value-net"), default="ours")
+    da.add_argument("--policy", choices=("ours", "rollout", "random", "value-net"), default="ours",
+                    help="rollout: the list's first --candidates pairs flipped in the simulator from the mesh in "
+                         "hand, the best outcome taken (an extension of ours)")
+    da.add_argument("--candidates", type=int, default=8, help="pairs tried per cloth by --policy rollout")
     da.add_argument("--querying", default=DEFAULT_QUERYING)
     da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
     da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')

@@ -2,6 +2,8 @@
 
 Dual-arm (grasp-hang-and-flip, paper Sec. III-C/D): a policy returns two pick points per cloth.
 - `QueryingPolicy` ("ours"): the best visible pair of mesh groups from the target's querying list.
+- `RolloutQueryingPolicy` ("rollout"): the list's first candidates flipped in the simulator from the
+  mesh in hand, the best outcome taken (an extension: planning on the mesh, not the paper's rule).
 - `RandomPairPolicy` ("random"): two distinct visible groups drawn uniformly, the floor.
 - `value_net.ValueNetPolicy` ("value-net"): the FlingBot-style pixel value network.
 
@@ -20,7 +22,7 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, pick_separated, query_pair
+from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, pick_separated, query_candidates, query_pair
 
 
 @dataclass
@@ -71,6 +73,81 @@ class QueryingPolicy:
             (i, j), level = query_pair(self.levels, vis[b], counts[b], pos[b], self.min_separation)
             out.append(Choice(np.stack([pos[b, i, :2], pos[b, j, :2]]), (i, j), pos[b], vis[b],
                               {"level": level, "n_visible_groups": int(vis[b].sum())}))
+        return out
+
+
+class RolloutQueryingPolicy:
+    """Ours re-scored on the mesh in hand (dual-arm, an extension of the paper's rule): the first
+    `candidates` pairs of the querying list that `QueryingPolicy` would consider (visible, far enough
+    apart, in its order) are each flipped in the simulator starting from the mesh in hand, and the
+    pair whose simulated outcome scores best for the target wins (coverage for flat, silhouette
+    similarity otherwise; a broken rollout scores -inf; ties keep list order).
+
+    Why: the list is scored on the canonical flat cloth, but a crumpled cloth flipped through the
+    same pair lands differently; with an explicit mesh the flip can be tried before it is done. With
+    the simulator's own mesh (Simu-GT) the rollouts predict the outcome exactly (up to the robot's
+    retiming), so its score is the ceiling of choosing among those candidates; with the GNN's mesh
+    (Simu-RE) it measures how well a reconstructed mesh predicts.
+
+    Args:
+        lists, target, template, min_separation: as `QueryingPolicy`.
+        sim: the simulator of the rollouts (the trials' cloth; `querying.action_simulator` applied).
+        fling: the flip the trials carry out.
+        candidates: how many pairs of the list are tried per cloth.
+        robot: a `trtm_bench.robot.YuMi`: each candidate's picks are ordered as the trials with the
+            robot order them (`querying.order_picks`) before it is simulated; None: as listed.
+    """
+
+    name = "rollout"
+    pick_order_free = False  # the picks are simulated in the order they are given
+
+    def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
+                 candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, robot=None) -> None:
+        from trtm_bench.manip.metrics import target_masks
+        from trtm_bench.manip.querying import action_simulator
+
+        if int(candidates) < 1:
+            raise ValueError(f"rollout policy: candidates must be >= 1, got {candidates!r}")
+        self.query = QueryingPolicy(lists, target, template, min_separation)
+        self.template, self.target = template, target
+        self.sim = action_simulator(sim)
+        self.fling, self.candidates, self.robot = fling, int(candidates), robot
+        self.masks = None if target == "flat" else target_masks(template, target)
+
+    def _score(self, vertices: np.ndarray) -> np.ndarray:
+        from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity
+
+        if self.masks is None:
+            return cloth_coverage(vertices, self.template)
+        return silhouette_similarity(vertices, self.template, self.masks)
+
+    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+        from trtm_bench.manip.querying import flip_programmes, order_picks
+
+        pos, vis, counts = _groups(view, self.query.members)
+        owner, pairs, levels, picks = [], [], [], []
+        for b in range(len(pos)):
+            for pair, level in query_candidates(self.query.levels, vis[b], counts[b], pos[b],
+                                                self.query.min_separation, self.candidates):
+                owner.append(b); pairs.append(pair); levels.append(level)
+                picks.append(np.stack([pos[b, pair[0], :2], pos[b, pair[1], :2]]))
+        owner_a, picks_a = np.array(owner), np.stack(picks)
+        swapped = np.zeros(len(owner), dtype=bool)
+        if self.robot is not None:
+            picks_a, swapped = order_picks(picks_a, self.robot)
+        start = np.asarray(view.vertices, dtype=np.float64)[owner_a]
+        result = self.sim.run(start, flip_programmes(start, self.template, picks_a, self.fling))
+        sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
+        scores = np.where(sound, self._score(np.where(sound[:, None, None], result.vertices, start)), -np.inf)
+        out = []
+        for b in range(len(pos)):
+            rows = np.flatnonzero(owner_a == b)
+            k = int(rows[np.argmax(scores[rows])])
+            pair = tuple(reversed(pairs[k])) if swapped[k] else pairs[k]
+            out.append(Choice(picks_a[k].copy(), pair, pos[b], vis[b],
+                              {"level": levels[k], "n_visible_groups": int(vis[b].sum()),
+                               "rank": int(k - rows[0]), "n_candidates": len(rows),
+                               "predicted": float(scores[k]) if np.isfinite(scores[k]) else None}))
         return out
 
 

@@ -254,14 +254,14 @@ def pick_separated(positions: np.ndarray, min_separation: float = MIN_PICK_SEPAR
     return np.linalg.norm(xy[:, None] - xy[None], axis=-1) >= min_separation
 
 
-def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray,
-               positions: np.ndarray | None = None,
-               min_separation: float = MIN_PICK_SEPARATION_M) -> tuple[tuple[int, int], int]:
-    """The pair to flip through and its level: the first level holding a pair of two visible groups,
-    and there the pair with the most visible member vertices. With no such pair anywhere, the pair
-    of the list with the most visible members (level -1). With the groups' `positions`, pairs whose
-    two picks lie closer than `min_separation` (m, xy) are passed over (two grippers cannot pinch
-    that close), unless no pair of the list is that far apart.
+def query_candidates(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray,
+                     positions: np.ndarray | None = None, min_separation: float = MIN_PICK_SEPARATION_M,
+                     k: int | None = None) -> list[tuple[tuple[int, int], int]]:
+    """The list's pairs in the order `query_pair` ranks them, with their levels: level by level, the
+    pairs of two visible groups, most visible member vertices first (ties in list order); the first
+    `k` of them (all if None). With no such pair anywhere, the one fallback pair of `query_pair`
+    (level -1). With the groups' `positions`, pairs whose two picks lie closer than `min_separation`
+    (m, xy) are passed over, unless no pair of the list is that far apart.
 
     Shapes: visible `[G]` bool, counts `[G]` int, positions `[G, 2+]` m.
     """
@@ -273,12 +273,28 @@ def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.nd
         apart = pick_separated(positions, min_separation)
         if not any(apart[i, j] for i, j in flat):
             apart[:] = True
-    for k, level in enumerate(levels):
-        best, best_count = None, -1
-        for i, j in level:
-            if visible[i] and visible[j] and apart[i, j] and counts[i] + counts[j] > best_count:
-                best, best_count = (i, j), counts[i] + counts[j]
-        if best is not None:
-            return best, k
+    out: list[tuple[tuple[int, int], int]] = []
+    for level_index, level in enumerate(levels):
+        ok = [(int(i), int(j)) for i, j in level if visible[i] and visible[j] and apart[i, j]]
+        ok.sort(key=lambda p: -int(counts[p[0]] + counts[p[1]]))  # stable: equal counts keep list order
+        out += [(p, level_index) for p in ok]
+        if k is not None and len(out) >= k:
+            return out[:k]
+    if out:
+        return out
     i, j = max(flat, key=lambda p: (bool(apart[p[0], p[1]]), counts[p[0]] + counts[p[1]]))
-    return (int(i), int(j)), -1
+    return [((int(i), int(j)), -1)]
+
+
+def query_pair(levels: list[list[list[int]]], visible: np.ndarray, counts: np.ndarray,
+               positions: np.ndarray | None = None,
+               min_separation: float = MIN_PICK_SEPARATION_M) -> tuple[tuple[int, int], int]:
+    """The pair to flip through and its level: the first level holding a pair of two visible groups,
+    and there the pair with the most visible member vertices. With no such pair anywhere, the pair
+    of the list with the most visible members (level -1). With the groups' `positions`, pairs whose
+    two picks lie closer than `min_separation` (m, xy) are passed over (two grippers cannot pinch
+    that close), unless no pair of the list is that far apart.
+
+    Shapes: visible `[G]` bool, counts `[G]` int, positions `[G, 2+]` m.
+    """
+    return query_candidates(levels, visible, counts, positions, min_separation, k=1)[0]

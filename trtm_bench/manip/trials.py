@@ -66,7 +66,7 @@ ROBOT_SUMMARY = ("robot_reached", "robot_ok", "robot_collision_free", "robot_mis
 class TrialSpec:
     """What a set of trials runs.
 
-    kind: "dual-arm" or "single-arm"; policy: "ours", "random", "value-net" (dual-arm) or "vcd"
+    kind: "dual-arm" or "single-arm"; policy: "ours", "rollout", "random", "value-net" (dual-arm) or "vcd"
     (single-arm); target: the dual-arm target (single-arm flattens: "flat"); mesh: "gt" or "re";
     tiers: which crumpling tiers; count: trials per tier; batch: cloths simulated together.
     robot: carry out the programmes with the YuMi (else free-floating grippers); retime: with the
@@ -310,8 +310,9 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     continue
                 rows[b][f"pair_{step}"] = "-".join(map(str, choices[b].pair)) if choices[b].pair else ""
                 rows[b][f"picks_{step}"] = " ".join(f"{v:.4f}" for v in np.ravel(choices[b].picks))
-                if "level" in choices[b].info:
-                    rows[b][f"level_{step}"] = choices[b].info["level"]
+                for key in ("level", "rank", "predicted"):
+                    if key in choices[b].info:
+                        rows[b][f"{key}_{step}"] = choices[b].info[key]
                 report = done.reports[b] if done.reports is not None else None
                 if report is not None:
                     m = report.metrics()
@@ -361,6 +362,8 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
     mine = {k: v for k, v in asdict(spec).items() if k not in ("count", "extra", "writers", "batch")}
     if not spec.robot:
         mine.pop("retime")  # the programme's own clock either way
+    if "candidates" in spec.extra:
+        mine["candidates"] = spec.extra["candidates"]  # the rollout policy's pairs per cloth
     if path.exists():
         try:
             theirs = json.loads(path.read_text())
