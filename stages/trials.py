@@ -1,6 +1,7 @@
 """DVC stage `trials`: the baselines trained in the simulator, then every Fig. 5 trial at the profile's counts.
 
-Layout under data/trials: dual_arm/<target>/<gt|re|value-net|random>/ and single_arm/<ours|vcd>/, each
+Layout under data/trials: dual_arm/<target>/<gt|re|gt-rollout|re-rollout|value-net|random>/ (the rollout
+extension of ours on `manip.rollout.targets`) and single_arm/<ours|vcd>/, each
 with trials.csv, summary.json and episodes/. Trials resume (finished ones are skipped); a baseline
 model already trained is reused. Simu-RE runs only when the reconstruction checkpoint exists.
 """
@@ -47,6 +48,7 @@ def main() -> None:
         run(["trial", "train", "--baseline", "vcd", "--samples", str(b["vcd_samples"]),
              "--epochs", str(b["vcd_epochs"]), "--seed", seed, "--out", str(dyn)])
     checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
+    rollout = p.get("rollout") or {"candidates": 8, "targets": []}
     for target in ("flat", "triangle", "rectangle"):
         base = ["trial", "dual-arm", "--target", target, *common, *fling]
         run(base + ["--querying", args.querying, "--out", str(out / "dual_arm" / target / "gt")])
@@ -55,6 +57,12 @@ def main() -> None:
                         "--out", str(out / "dual_arm" / target / "re")])
         else:
             log.warning("no reconstruction checkpoint %s: Simu-RE skipped", checkpoint)
+        if target in rollout["targets"]:
+            ro = ["--policy", "rollout", "--candidates", str(rollout["candidates"]), "--querying", args.querying]
+            run(base + ro + ["--out", str(out / "dual_arm" / target / "gt-rollout")])
+            if checkpoint and checkpoint.exists():
+                run(base + ro + ["--mesh", "re", "--checkpoint", str(checkpoint),
+                                 "--out", str(out / "dual_arm" / target / "re-rollout")])
         run(base + ["--policy", "value-net", "--value-net", str(vn), "--out", str(out / "dual_arm" / target / "value-net")])
         run(base + ["--policy", "random", "--out", str(out / "dual_arm" / target / "random")])
     run(["trial", "single-arm", "--policy", "ours", *common, "--out", str(out / "single_arm" / "ours")])

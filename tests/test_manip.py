@@ -327,7 +327,7 @@ def test_missing_inputs_are_named(tmp_path):
 
 
 def test_fig5_table_and_png(tmp_path):
-    from trtm_bench.manip.fig5 import make_fig5
+    from trtm_bench.manip.fig5 import DUAL_METHODS, make_fig5
     from trtm_bench.manip.trials import TrialSpec, write_tables
 
     def rows(spec, values):
@@ -342,7 +342,13 @@ def test_fig5_table_and_png(tmp_path):
     (tmp_path / "single_arm/ours").mkdir(parents=True)
     write_tables(tmp_path / "single_arm/ours", rows(single, [[0.6, 0.7, 0.8, 0.9, 0.9], [0.5, 0.6, 0.7, 0.8, 0.9]]),
                  single)
+    tri = TrialSpec("dual-arm", "ours", "triangle", tiers=("drag",), count=2)
+    for k, method in enumerate(DUAL_METHODS):  # every method of the triangle bars, the rollouts included
+        (tmp_path / "dual_arm/triangle" / method).mkdir(parents=True)
+        write_tables(tmp_path / "dual_arm/triangle" / method, rows(tri, [[0.1, 0.3 + 0.1 * k]] * 2), tri)
     table = make_fig5(tmp_path, tmp_path / "fig5.png", tmp_path / "fig5.csv")
+    t = table[table.target == "triangle"].set_index("method")["mean"]
+    assert list(t.index) == list(DUAL_METHODS) and t["gt-rollout"] == pytest.approx(50.0)
     a = table[(table.panel == "a")].iloc[0]
     assert a["mean"] == pytest.approx(98.0) and a["paper"] == pytest.approx(97.6)
     b = table[(table.panel == "b")].sort_values("step")

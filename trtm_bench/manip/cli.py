@@ -109,6 +109,13 @@ def _report(out: str, summary: dict) -> None:
 
 
 def cmd_dual_arm(args: argparse.Namespace) -> int:
+    from contextlib import ExitStack
+
+    with ExitStack() as stack:  # holds the rollout policy's own robot, closed at the end
+        return _dual_arm(args, stack)
+
+
+def _dual_arm(args: argparse.Namespace, stack) -> int:
     from dataclasses import asdict
 
     from trtm_bench.cloth.templates import get_template
@@ -128,12 +135,11 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
                              f"{asdict(fling)} (pass the list's --fling, or remake the list)")
         from trtm_bench.manip.querying import pick_order_name
 
-        want, yumi = "pair", None
+        want = "pair"
         if args.robot:
             from trtm_bench.robot import YuMi
 
-            yumi = YuMi()
-            want = pick_order_name(yumi)
+            want = pick_order_name(YuMi())
         if lists.get("pick_order", "pair") != want:
             raise SystemExit(f"{path}: field pick_order {lists.get('pick_order', 'pair')!r} is not the pick order of "
                              f"these trials {want!r} (make the list with{'out' if args.robot else ''} "
@@ -144,8 +150,13 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
             from trtm_bench.cloth.simulator import ClothSimulator
             from trtm_bench.manip.policies import RolloutQueryingPolicy
 
+            executor = None
+            if args.robot:
+                from trtm_bench.manip.execution import RobotExecutor
+
+                executor = stack.enter_context(RobotExecutor(retime=args.retime))
             policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
-                                           candidates=args.candidates, robot=yumi)
+                                           candidates=args.candidates, executor=executor)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
     else:

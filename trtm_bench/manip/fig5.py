@@ -1,7 +1,8 @@
 """Fig. 5 regenerated from simulated trials: (a) dual-arm flips, (b) single-arm flattening.
 
 Reads the `summary.json` of each trial folder under `trials/`:
-`dual_arm/<target>/<method>/` with method gt (Simu-GT), re (Simu-RE), value-net (Simu-VA) or
+`dual_arm/<target>/<method>/` with method gt (Simu-GT), re (Simu-RE), gt-rollout / re-rollout (the
+rollout extension of ours on either mesh, `policies.RolloutQueryingPolicy`), value-net (Simu-VA) or
 random (the floor), and `single_arm/<policy>/` with policy ours or vcd. Missing folders are left
 out of the figure (and listed in the log), so a partial run still draws what it has.
 
@@ -24,7 +25,8 @@ from trtm_bench.io import atomic_write_bytes, atomic_write_text
 
 log = logging.getLogger(__name__)
 
-DUAL_METHODS = {"gt": "Simu-GT", "re": "Simu-RE", "value-net": "Simu-VA", "random": "Random pair"}
+DUAL_METHODS = {"gt": "Simu-GT", "re": "Simu-RE", "gt-rollout": "Simu-GT + rollouts", "re-rollout": "Simu-RE + rollouts",
+                "value-net": "Simu-VA", "random": "Random pair"}
 SINGLE_METHODS = {"ours": "Ours (drag)", "vcd": "VCD-style"}
 TARGET_COLOURS = {"flat": "#d62728", "triangle": "#1f77b4", "rectangle": "#2ca02c"}
 # (panel, target or "flat", method) -> (value %, where the paper reports it)
@@ -103,7 +105,7 @@ def draw(table: pd.DataFrame):
             r = a[(a.target == target) & (a.method == method)].iloc[0]
             x = t + (k - (len(present) - 1) / 2) * width
             err = np.array([[r["mean"] - r["ci_low"]], [r["ci_high"] - r["mean"]]])
-            ax_a.bar(x, r["mean"], width * 0.9, color=TARGET_COLOURS[target], alpha=1.0 - 0.22 * k,
+            ax_a.bar(x, r["mean"], width * 0.9, color=TARGET_COLOURS[target], alpha=max(0.2, 1.0 - 0.16 * k),
                      yerr=np.nan_to_num(err), capsize=3, edgecolor="k", linewidth=0.5)
             ax_a.text(x, 2, f"{DUAL_METHODS[method]} (n={int(r['n'])})", rotation=90, ha="center", va="bottom",
                       fontsize=7)

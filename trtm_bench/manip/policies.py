@@ -85,24 +85,27 @@ class RolloutQueryingPolicy:
 
     Why: the list is scored on the canonical flat cloth, but a crumpled cloth flipped through the
     same pair lands differently; with an explicit mesh the flip can be tried before it is done. With
-    the simulator's own mesh (Simu-GT) the rollouts predict the outcome exactly (up to the robot's
-    retiming), so its score is the ceiling of choosing among those candidates; with the GNN's mesh
-    (Simu-RE) it measures how well a reconstructed mesh predicts.
+    the simulator's own mesh (Simu-GT) and free grippers the rollouts predict the outcome exactly, so
+    its score is the ceiling of choosing among those candidates; with the robot the prediction is
+    off where the trial's IK (seeded per trial) solves the programme differently from the rollout's;
+    with the GNN's mesh (Simu-RE) it measures how well a reconstructed mesh predicts.
 
     Args:
         lists, target, template, min_separation: as `QueryingPolicy`.
         sim: the simulator of the rollouts (the trials' cloth; `querying.action_simulator` applied).
         fling: the flip the trials carry out.
         candidates: how many pairs of the list are tried per cloth.
-        robot: a `trtm_bench.robot.YuMi`: each candidate's picks are ordered as the trials with the
-            robot order them (`querying.order_picks`) before it is simulated; None: as listed.
+        executor: a `manip.execution.RobotExecutor` (its own, beside the trials'): each candidate's
+            picks are ordered as the trials with the robot order them and its programme is carried
+            out by the robot (retimed as the executor retimes) before the cloth is simulated, IK
+            seeded by the candidate's index; None: free grippers, the picks as listed.
     """
 
     name = "rollout"
     pick_order_free = False  # the picks are simulated in the order they are given
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
-                 candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, robot=None) -> None:
+                 candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None) -> None:
         from trtm_bench.manip.metrics import target_masks
         from trtm_bench.manip.querying import action_simulator
 
@@ -111,7 +114,7 @@ class RolloutQueryingPolicy:
         self.query = QueryingPolicy(lists, target, template, min_separation)
         self.template, self.target = template, target
         self.sim = action_simulator(sim)
-        self.fling, self.candidates, self.robot = fling, int(candidates), robot
+        self.fling, self.candidates, self.executor = fling, int(candidates), executor
         self.masks = None if target == "flat" else target_masks(template, target)
 
     def _score(self, vertices: np.ndarray) -> np.ndarray:
@@ -122,7 +125,7 @@ class RolloutQueryingPolicy:
         return silhouette_similarity(vertices, self.template, self.masks)
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
-        from trtm_bench.manip.querying import flip_programmes, order_picks
+        from trtm_bench.manip.querying import flip_programmes
 
         pos, vis, counts = _groups(view, self.query.members)
         owner, pairs, levels, picks = [], [], [], []
@@ -133,10 +136,13 @@ class RolloutQueryingPolicy:
                 picks.append(np.stack([pos[b, pair[0], :2], pos[b, pair[1], :2]]))
         owner_a, picks_a = np.array(owner), np.stack(picks)
         swapped = np.zeros(len(owner), dtype=bool)
-        if self.robot is not None:
-            picks_a, swapped = order_picks(picks_a, self.robot)
+        if self.executor is not None:
+            picks_a, swapped = self.executor.order(picks_a)
         start = np.asarray(view.vertices, dtype=np.float64)[owner_a]
-        result = self.sim.run(start, flip_programmes(start, self.template, picks_a, self.fling))
+        traj = flip_programmes(start, self.template, picks_a, self.fling)
+        if self.executor is not None:
+            traj = self.executor.execute(traj, list(range(len(owner))))[0]
+        result = self.sim.run(start, traj)
         sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
         scores = np.where(sound, self._score(np.where(sound[:, None, None], result.vertices, start)), -np.inf)
         out = []
