@@ -286,6 +286,9 @@ def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying):
     rows = _check_run(out, 1, True)
     for r in rows:
         assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0
+        # the chosen candidate was carried out by the robot as the trial carries it out: its
+        # rollout predicted the trial's outcome exactly
+        assert float(r["predicted_1"]) == pytest.approx(float(r["similarity_1"]), abs=2e-6)
         assert r["picks_swapped_1"] == "False"  # the policy ordered its picks for the robot itself
     assert json.loads((out / "spec.json").read_text())["candidates"] == 2
     with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it

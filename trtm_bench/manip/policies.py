@@ -85,10 +85,9 @@ class RolloutQueryingPolicy:
 
     Why: the list is scored on the canonical flat cloth, but a crumpled cloth flipped through the
     same pair lands differently; with an explicit mesh the flip can be tried before it is done. With
-    the simulator's own mesh (Simu-GT) and free grippers the rollouts predict the outcome exactly, so
-    its score is the ceiling of choosing among those candidates; with the robot the prediction is
-    off where the trial's IK (seeded per trial) solves the programme differently from the rollout's;
-    with the GNN's mesh (Simu-RE) it measures how well a reconstructed mesh predicts.
+    the simulator's own mesh (Simu-GT) the rollouts predict the outcome exactly (with the robot, its
+    IK seeded as the trial seeds it: `ik_seeds`), so its score is the ceiling of choosing among those
+    candidates; with the GNN's mesh (Simu-RE) it measures how well a reconstructed mesh predicts.
 
     Args:
         lists, target, template, min_separation: as `QueryingPolicy`.
@@ -97,8 +96,12 @@ class RolloutQueryingPolicy:
         candidates: how many pairs of the list are tried per cloth.
         executor: a `manip.execution.RobotExecutor` (its own, beside the trials'): each candidate's
             picks are ordered as the trials with the robot order them and its programme is carried
-            out by the robot (retimed as the executor retimes) before the cloth is simulated, IK
-            seeded by the candidate's index; None: free grippers, the picks as listed.
+            out by the robot (retimed as the executor retimes) before the cloth is simulated; None:
+            free grippers, the picks as listed.
+
+    `ik_seeds` (set by the trials before each `choose`, one per cloth): the IK seed the trial will
+    carry the chosen programme out with; every candidate of a cloth is solved with it (None: the
+    candidate's index).
     """
 
     name = "rollout"
@@ -115,6 +118,7 @@ class RolloutQueryingPolicy:
         self.template, self.target = template, target
         self.sim = action_simulator(sim)
         self.fling, self.candidates, self.executor = fling, int(candidates), executor
+        self.ik_seeds: list[int] | None = None
         self.masks = None if target == "flat" else target_masks(template, target)
 
     def _score(self, vertices: np.ndarray) -> np.ndarray:
@@ -141,7 +145,8 @@ class RolloutQueryingPolicy:
         start = np.asarray(view.vertices, dtype=np.float64)[owner_a]
         traj = flip_programmes(start, self.template, picks_a, self.fling)
         if self.executor is not None:
-            traj = self.executor.execute(traj, list(range(len(owner))))[0]
+            seeds = list(range(len(owner))) if self.ik_seeds is None else [int(self.ik_seeds[b]) for b in owner]
+            traj = self.executor.execute(traj, seeds)[0]
         result = self.sim.run(start, traj)
         sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
         scores = np.where(sound, self._score(np.where(sound[:, None, None], result.vertices, start)), -np.inf)

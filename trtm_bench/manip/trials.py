@@ -298,11 +298,14 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
         view = source(x, rng)
         score(0, view, logger)
         for step in range(1, spec.n_actions + 1):
+            ik_seeds = [s * 16 + step for s in seeds]  # the robot's IK seeds of this action, per cloth
+            if hasattr(policy, "ik_seeds"):
+                policy.ik_seeds = ik_seeds  # a policy that carries out candidates through the robot seeds them alike
             choices = policy.choose(view, rng)
             swapped = np.zeros(len(indices), dtype=bool)
             if robot is not None and spec.kind == "dual-arm" and getattr(policy, "pick_order_free", False):
                 swapped = order_choices(choices, robot)
-            done = act(spec, sim, x, choices, fling, drag, robot, [s * 16 + step for s in seeds])
+            done = act(spec, sim, x, choices, fling, drag, robot, ik_seeds)
             result = done.result
             sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
             for b in range(len(indices)):
