@@ -1,5 +1,10 @@
 """DVC stage `trials`: the baselines trained in the simulator, then every Fig. 5 trial at the profile's counts.
 
+Trials and baselines resume only into results made by the same code, querying list, reconstruction
+model and params (bar the counts): `provenance.json` under data/trials records their fingerprint, and
+a run that finds another (or none beside earlier results) starts over, so a changed simulator or
+policy never mixes with trials simulated before it.
+
 Layout under data/trials: dual_arm/<target>/<gt|re|gt-rollout|re-rollout|value-net|random>/ (the rollout
 extension of ours on `manip.rollout.targets`) and single_arm/<ours|vcd>/, each
 with trials.csv, summary.json and episodes/. Trials resume (finished ones are skipped); a baseline
@@ -9,14 +14,53 @@ model already trained is reused. Simu-RE runs only when the reconstruction check
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import logging
+import shutil
 from pathlib import Path
 
+from trtm_bench.io import atomic_write_json
 from trtm_bench.manip.cli import main as trial_main
 from trtm_bench.manip.cli import stage_params
 
 log = logging.getLogger("stages.trials")
+# What the trials' results depend on besides the params (the code deps of the stage in dvc.yaml).
+CODE = ("stages/trials.py", "trtm_bench/manip", "trtm_bench/cloth", "trtm_bench/render", "trtm_bench/log",
+        "trtm_bench/robot")
+
+
+def fingerprint(params: dict, inputs: list[Path]) -> str:
+    """sha256 over the code (`CODE`), the input files that exist and the params without the counts."""
+    h = hashlib.sha256()
+    files = []
+    for entry in CODE:
+        path = Path(entry)
+        files += [path] if path.is_file() else sorted(path.rglob("*.py"))
+    for f in files + [f for f in inputs if f.is_file()]:
+        h.update(f.as_posix().encode())
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    kept = {k: v for k, v in params.items() if k not in ("count", "counts")}
+    h.update(json.dumps(kept, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def start_or_resume(out: Path, models: Path, print_: str) -> None:
+    """Keep `out` and `models` when `out/provenance.json` holds `print_`; else empty them first."""
+    record = out / "provenance.json"
+    try:
+        theirs = json.loads(record.read_text()).get("fingerprint") if record.exists() else None
+    except (json.JSONDecodeError, AttributeError):
+        theirs = None
+    stale = [d for d in (out, models) if d.exists() and any(d.iterdir())]
+    if theirs != print_ and stale:
+        log.warning("%s: made by other code, inputs or params (fingerprint %s, now %s): starting over", out,
+                    theirs, print_)
+        for d in stale:
+            for child in d.iterdir():
+                shutil.rmtree(child) if child.is_dir() else child.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(record, {"fingerprint": print_, "code": list(CODE)})
 
 
 def run(argv: list[str]) -> None:
@@ -40,6 +84,8 @@ def main() -> None:
     common = ["--count", count, "--seed", seed, "--template", p["template"], "--noise", str(p["noise"]),
               "--test-rotations", str(p["test_rotations"])]
     fling = ["--fling", json.dumps(p.get("fling") or {})]
+    checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
+    start_or_resume(out, models, fingerprint(p, [Path(args.querying)] + ([checkpoint] if checkpoint else [])))
     vn, dyn = models / "value_net.pt", models / "vcd.pt"
     if not vn.exists():
         run(["trial", "train", "--baseline", "value-net", "--samples", str(b["value_net_samples"]),
@@ -47,7 +93,6 @@ def main() -> None:
     if not dyn.exists():
         run(["trial", "train", "--baseline", "vcd", "--samples", str(b["vcd_samples"]),
              "--epochs", str(b["vcd_epochs"]), "--seed", seed, "--out", str(dyn)])
-    checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
     rollout = p.get("rollout") or {"candidates": 8, "targets": []}
     for target in ("flat", "triangle", "rectangle"):
         base = ["trial", "dual-arm", "--target", target, *common, *fling]

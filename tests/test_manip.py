@@ -368,3 +368,35 @@ def test_summary_keeps_broken_trials_at_their_last_sound_state():
     assert entry["n_broken"] == 1
     assert entry["coverage_2"]["mean"] == pytest.approx(0.9)
     assert entry["coverage_last_sound"]["mean"] == pytest.approx(0.8)
+
+
+def test_trials_stage_resumes_only_results_of_the_same_code_and_inputs(tmp_path, monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("stage_trials", root / "stages" / "trials.py")
+    stage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stage)
+    monkeypatch.chdir(root)  # the code paths of the fingerprint are relative to the project
+    listing = tmp_path / "querying.json"
+    listing.write_text("{}")
+    params = {"seed": 0, "count": 2, "counts": {"smoke": 2}, "fling": {"swing_speed": 0.6}}
+    fp = stage.fingerprint(params, [listing, tmp_path / "missing.pt"])
+    assert stage.fingerprint(dict(params, count=20, counts={"smoke": 20}), [listing]) == fp  # more trials resume
+    assert stage.fingerprint(dict(params, seed=1), [listing]) != fp
+    out, models = tmp_path / "trials", tmp_path / "baselines"
+    (out / "dual_arm").mkdir(parents=True)
+    models.mkdir()
+    (out / "dual_arm" / "result.json").write_text("{}")
+    (models / "value_net.pt").write_bytes(b"x")
+    stage.start_or_resume(out, models, fp)  # earlier results of unknown provenance: start over
+    assert not (out / "dual_arm").exists() and not any(models.iterdir())
+    (out / "dual_arm").mkdir()
+    (out / "dual_arm" / "result.json").write_text("{}")
+    stage.start_or_resume(out, models, fp)  # same code and inputs: resume
+    assert (out / "dual_arm" / "result.json").exists()
+    listing.write_text('{"changed": 1}')
+    stage.start_or_resume(out, models, stage.fingerprint(params, [listing]))  # another list: start over
+    assert not (out / "dual_arm").exists()
+    assert json.loads((out / "provenance.json").read_text())["fingerprint"] == stage.fingerprint(params, [listing])
