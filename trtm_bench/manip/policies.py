@@ -22,7 +22,15 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import MIN_PICK_SEPARATION_M, pick_separated, query_candidates, query_pair
+from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_masks
+from trtm_bench.manip.querying import (
+    MIN_PICK_SEPARATION_M,
+    action_simulator,
+    flip_programmes,
+    pick_separated,
+    query_candidates,
+    query_pair,
+)
 
 
 @dataclass
@@ -109,9 +117,6 @@ class RolloutQueryingPolicy:
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
                  candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None) -> None:
-        from trtm_bench.manip.metrics import target_masks
-        from trtm_bench.manip.querying import action_simulator
-
         if int(candidates) < 1:
             raise ValueError(f"rollout policy: candidates must be >= 1, got {candidates!r}")
         self.query = QueryingPolicy(lists, target, template, min_separation)
@@ -122,15 +127,11 @@ class RolloutQueryingPolicy:
         self.masks = None if target == "flat" else target_masks(template, target)
 
     def _score(self, vertices: np.ndarray) -> np.ndarray:
-        from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity
-
         if self.masks is None:
             return cloth_coverage(vertices, self.template)
         return silhouette_similarity(vertices, self.template, self.masks)
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
-        from trtm_bench.manip.querying import flip_programmes
-
         pos, vis, counts = _groups(view, self.query.members)
         owner, pairs, levels, picks = [], [], [], []
         for b in range(len(pos)):
