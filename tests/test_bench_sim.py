@@ -33,6 +33,8 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     assert report["render_ms_per_image"] > 0
     assert report["projected_hours"]["paper"] > report["projected_hours"]["smoke"] > 0
     assert "profile paper" in format_table(report)
+    for r in report["tiers"].values():
+        assert r["lanes_speedup"] == r["samples_per_s"] / r["one_lane_samples_per_s"] > 0
 
 
 def test_frame_breakdown_splits_a_frame_into_its_parts():

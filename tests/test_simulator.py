@@ -264,3 +264,61 @@ def test_with_strain_limit_is_the_same_simulator_with_another_threshold():
     pos[0, 1, :, 0] += np.linspace(0.0, 0.7 * dx, t)
     traj = GripperTrajectory(pos, np.ones((1, 2, t), bool), np.array([[[0], [1]]]))
     assert sim.run(x, traj).status[0] == 2 and other.run(x, traj).status[0] == 0
+
+
+def _mixed_programmes(t, sim, n):
+    """`n` cloths of one template, each under another kind of programme (other lengths, one or
+    two grippers), from their own seeds."""
+    xs, trajs = [], []
+    kinds = ("drag", "fold", "drop", "fling", "pick_place")
+    for k in range(n):
+        rng = np.random.default_rng([11, k])
+        x = sim.rest_state(1)[0]
+        kind = kinds[k % len(kinds)]
+        if kind == "drag":
+            traj, _ = actions.sample_drag(x, t, rng)
+        elif kind == "fold":
+            traj, _ = actions.sample_fold(x, t, rng, thickness=sim.params.thickness)
+        elif kind == "drop":
+            traj, _ = actions.sample_drop(x, t, rng)
+        elif kind == "fling":
+            traj, _ = actions.fling(x, t, x[t.corners[0], :2], x[t.corners[2], :2])
+        else:
+            traj, _ = actions.sample_pick_place(x, t, rng)
+        xs.append(x)
+        trajs.append(traj)
+    return np.stack(xs), GripperTrajectory.stack(trajs)
+
+
+@pytest.mark.parametrize("template", ["small", "shirt"])
+def test_results_do_not_depend_on_lanes_or_threads(small_square, template):
+    import numba
+
+    from trtm_bench.cloth.templates import get_template
+
+    t = small_square if template == "small" else get_template("shirt")
+    n = 7 if template == "small" else 3
+    ref = ClothSimulator(t, lanes=1)
+    x0, traj = _mixed_programmes(t, ref, n)
+    # One cloth at a time, alone: the reference.
+    alone = [ref.run(x0[k:k + 1], traj.select([k])) for k in range(n)]
+    threads = numba.get_num_threads()
+    try:
+        for n_threads in (1, threads):
+            numba.set_num_threads(n_threads)
+            # Fewer lanes than cloths per thread: lanes take the next cloth as theirs end.
+            for lanes in (2, 3, 16):
+                r = ClothSimulator(t, lanes=lanes).run(x0, traj)
+                for k in range(n):
+                    assert r.vertices[k].tobytes() == alone[k].vertices[0].tobytes(), (n_threads, lanes, k)
+                    assert r.velocities[k].tobytes() == alone[k].velocities[0].tobytes()
+                    assert r.frames[k] == alone[k].frames[0] and r.status[k] == alone[k].status[0]
+                    assert r.rebuilds[k] == alone[k].rebuilds[0] and r.max_contacts[k] == alone[k].max_contacts[0]
+    finally:
+        numba.set_num_threads(threads)
+    assert len(set(int(a.frames[0]) for a in alone)) > 1  # the cloths end at different frames
+
+
+def test_lanes_must_be_a_positive_integer(small_square):
+    with pytest.raises(ValueError, match="lanes"):
+        ClothSimulator(small_square, lanes=0)

@@ -71,28 +71,42 @@ def frame_breakdown(template: str = "template_square", cloths: int = 8, seed: in
             "substeps": sub, "cloths": cloths}
 
 
+def _tier_rate(sim: ClothSimulator, tier: str, samples: int, batch: int) -> tuple[dict[str, float], np.ndarray]:
+    seeds = [sample_seed(0, tier, i) for i in range(samples)]
+    start = time.perf_counter()
+    draws = 0
+    last = None
+    for b0 in range(0, samples, batch):
+        res = simulate_tier(sim, tier, seeds[b0:b0 + batch])
+        draws += int(res.attempts.sum())
+        last = res.vertices
+    wall = time.perf_counter() - start
+    return {"samples_per_s": samples / wall, "wall_s": wall, "draws": draws,
+            "rejected_fraction": 1.0 - samples / draws}, last
+
+
 def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224, device: str = "cpu",
               params_file: str | Path = "params.yaml", template: str = "template_square",
-              breakdown: bool = False) -> dict[str, Any]:
-    """Samples/s of each tier at `batch`, render ms per image, and the hours each profile would take."""
+              breakdown: bool = False, one_lane: bool = True) -> dict[str, Any]:
+    """Samples/s of each tier at `batch`, render ms per image, and the hours each profile would take.
+
+    `one_lane`: also run each tier with one cloth per lane (`ClothSimulator(lanes=1)`: no SIMD over
+    cloths, each thread advancing one cloth at a time), in the same run, for the lanes' speed-up.
+    """
     tmpl = get_template(template)
     sim = ClothSimulator(tmpl, device=device)
     samples = samples or batch
     simulate_tier(sim, "drag", [0])  # compile outside the timings
     out: dict[str, Any] = {"machine": {"cpu_count": os.cpu_count(), "device": device}, "batch": batch,
-                           "samples_per_tier": samples, "tiers": {}}
+                           "samples_per_tier": samples, "lanes": sim.lanes, "tiers": {}}
+    single = ClothSimulator(tmpl, device=device, lanes=1) if one_lane and sim.backend == "kernel" else None
     last = None
     for tier in tqdm(TIERS, desc="bench generate", unit="tier"):
-        seeds = [sample_seed(0, tier, i) for i in range(samples)]
-        start = time.perf_counter()
-        draws = 0
-        for b0 in range(0, samples, batch):
-            res = simulate_tier(sim, tier, seeds[b0:b0 + batch])
-            draws += int(res.attempts.sum())
-            last = res.vertices
-        wall = time.perf_counter() - start
-        out["tiers"][tier] = {"samples_per_s": samples / wall, "wall_s": wall, "draws": draws,
-                              "rejected_fraction": 1.0 - samples / draws}
+        out["tiers"][tier], last = _tier_rate(sim, tier, samples, batch)
+        if single is not None:
+            ref, _ = _tier_rate(single, tier, samples, batch)
+            out["tiers"][tier]["one_lane_samples_per_s"] = ref["samples_per_s"]
+            out["tiers"][tier]["lanes_speedup"] = out["tiers"][tier]["samples_per_s"] / ref["samples_per_s"]
     cam = TopView(image_size, image_size, 1.5 * tmpl.longest_edge / image_size)
     height_map(last[:1], tmpl.faces, cam)
     start = time.perf_counter()
@@ -114,9 +128,10 @@ def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224
 
 
 def format_table(report: dict[str, Any]) -> str:
-    lines = [f"{'tier':6} {'samples/s':>10} {'rejected':>9}"]
+    lines = [f"{'tier':6} {'samples/s':>10} {'rejected':>9} {'one lane':>9} {'speed-up':>9}"]
     for tier, r in report["tiers"].items():
-        lines.append(f"{tier:6} {r['samples_per_s']:10.2f} {100 * r['rejected_fraction']:8.1f}%")
+        extra = (f" {r['one_lane_samples_per_s']:9.2f} {r['lanes_speedup']:8.2f}x" if "lanes_speedup" in r else "")
+        lines.append(f"{tier:6} {r['samples_per_s']:10.2f} {100 * r['rejected_fraction']:8.1f}%{extra}")
     lines.append(f"render {report['image_size']} px: {report['render_ms_per_image']:.2f} ms/image")
     for name, hours in report.get("projected_hours", {}).items():
         lines.append(f"profile {name}: {hours:.2f} h projected on this machine")

@@ -1,10 +1,14 @@
-"""Compiled CPU kernels of the batched cloth solver (numba, one cloth per thread).
+"""Compiled CPU kernels of the batched cloth solver (numba).
 
 The solver is XPBD with small steps: each frame is split into `substeps`, each substep predicts
 positions, projects every constraint once (Gauss-Seidel in a fixed colour order) and derives
 velocities from the positions. The colour order (constraints that share no vertex are solved
 together) is the same one the torch path solves by grid slicing, so the two paths compute the same
 thing. See `simulator.py` for why XPBD.
+
+Layout: each thread runs a group of cloths in lanes, `x[V, 3, L]`, so that the constraint sweeps,
+which are the same for every cloth, run over the lanes as SIMD; contacts, whose candidates differ
+per cloth, are resolved lane by lane. A lane computes bit for bit what one cloth alone computes.
 """
 
 from __future__ import annotations
@@ -18,64 +22,6 @@ from numba import njit, prange
 STATUS_OK = 0
 STATUS_NONFINITE = 1
 STATUS_EXPLODED = 2
-
-
-@njit(inline="always", error_model="numpy")
-def _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2):
-    # Move i along +d and j along -d, each by its inverse mass times s.
-    wi = inv_w[i] * s
-    wj = inv_w[j] * s
-    x[i, 0] += wi * dx0
-    x[i, 1] += wi * dx1
-    x[i, 2] += wi * dx2
-    x[j, 0] -= wj * dx0
-    x[j, 1] -= wj * dx1
-    x[j, 2] -= wj * dx2
-
-
-@njit(inline="always", error_model="numpy")
-def _project_distance(x, inv_w, i, j, rest, alpha_t):
-    dx0 = x[i, 0] - x[j, 0]
-    dx1 = x[i, 1] - x[j, 1]
-    dx2 = x[i, 2] - x[j, 2]
-    length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
-    wsum = inv_w[i] + inv_w[j]
-    if length < 1e-12 or wsum == 0.0:
-        return
-    lam = -(length - rest) / (wsum + alpha_t)
-    s = lam / length
-    _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2)
-
-
-@njit(inline="always", error_model="numpy")
-def _project_bend(x, inv_w, a, b, c, alpha_t):
-    # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
-    denom = inv_w[a] + 4.0 * inv_w[b] + inv_w[c] + alpha_t
-    if denom == 0.0:
-        return
-    for k in range(3):
-        lam = -(x[a, k] - 2.0 * x[b, k] + x[c, k]) / denom
-        x[a, k] += inv_w[a] * lam
-        x[b, k] -= 2.0 * inv_w[b] * lam
-        x[c, k] += inv_w[c] * lam
-
-
-@njit(inline="always", error_model="numpy")
-def _project_min_distance(x, inv_w, i, j, dmin):
-    # Unilateral: two vertices two grid steps apart may not come closer than the cloth thickness,
-    # which is what stops the cloth folding over itself within one ring (too close for contacts).
-    dx0 = x[i, 0] - x[j, 0]
-    dx1 = x[i, 1] - x[j, 1]
-    dx2 = x[i, 2] - x[j, 2]
-    l2 = dx0 * dx0 + dx1 * dx1 + dx2 * dx2
-    if l2 >= dmin * dmin:
-        return
-    length = math.sqrt(l2)
-    wsum = inv_w[i] + inv_w[j]
-    if length < 1e-12 or wsum == 0.0:
-        return
-    s = (dmin - length) / (wsum * length)
-    _move_pair(x, inv_w, i, j, s, dx0, dx1, dx2)
 
 
 @njit(inline="always", error_model="numpy")
@@ -115,19 +61,6 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     v = vb * denom
     w = vc * denom
     return 1.0 - v - w, v, w, 1
-
-
-@njit(inline="always", error_model="numpy")
-def _tri_normal(x, ia, ib, ic):
-    e10 = x[ib, 0] - x[ia, 0]; e11 = x[ib, 1] - x[ia, 1]; e12 = x[ib, 2] - x[ia, 2]
-    e20 = x[ic, 0] - x[ia, 0]; e21 = x[ic, 1] - x[ia, 1]; e22 = x[ic, 2] - x[ia, 2]
-    n0 = e11 * e22 - e12 * e21
-    n1 = e12 * e20 - e10 * e22
-    n2 = e10 * e21 - e11 * e20
-    ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    if ln < 1e-20:
-        return 0.0, 0.0, 0.0
-    return n0 / ln, n1 / ln, n2 / ln
 
 
 @njit(inline="always", error_model="numpy")
@@ -173,7 +106,8 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, 
         d2 = e0 * e0 + e1 * e1 + e2 * e2
         if d2 > radius_vt * radius_vt:
             continue
-        n0, n1, n2 = _tri_normal(x, ia, ib, ic)
+        n0, n1, n2 = _normal_of(x[ia, 0], x[ia, 1], x[ia, 2], x[ib, 0], x[ib, 1], x[ib, 2],
+                                x[ic, 0], x[ic, 1], x[ic, 2])
         if n_cand < max_cand:
             cand_v[n_cand] = i
             cand_t[n_cand] = t
@@ -259,125 +193,231 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
 
 
 @njit(inline="always", error_model="numpy")
-def _resolve_contact(x, xprev, inv_w, faces, i, t, side, thickness, mu):
-    ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
-    u, v, w, inside = _closest_on_triangle(
-        x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
-        x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
-    q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
-    q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
-    q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
-    e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
-    if inside == 1:
-        # Face region: keep the vertex on the side it was on, one thickness away from the plane.
-        n0, n1, n2 = _tri_normal(x, ia, ib, ic)
-        n0 *= side; n1 *= side; n2 *= side
-        dist = e0 * n0 + e1 * n1 + e2 * n2
-    else:
-        dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if dist < 1e-12:
-            return
-        n0 = e0 / dist; n1 = e1 / dist; n2 = e2 / dist
-    pen = thickness - dist
-    if pen <= 0.0:
-        return
-    wi = inv_w[i]; wa = inv_w[ia] * u; wb = inv_w[ib] * v; wc = inv_w[ic] * w
-    denom = wi + wa * u + wb * v + wc * w
-    if denom == 0.0:
-        return
-    lam = pen / denom
-    # Relative tangential motion over this substep, for Coulomb friction.
-    r0 = (x[i, 0] - xprev[i, 0]) - (u * (x[ia, 0] - xprev[ia, 0]) + v * (x[ib, 0] - xprev[ib, 0]) + w * (x[ic, 0] - xprev[ic, 0]))
-    r1 = (x[i, 1] - xprev[i, 1]) - (u * (x[ia, 1] - xprev[ia, 1]) + v * (x[ib, 1] - xprev[ib, 1]) + w * (x[ic, 1] - xprev[ic, 1]))
-    r2 = (x[i, 2] - xprev[i, 2]) - (u * (x[ia, 2] - xprev[ia, 2]) + v * (x[ib, 2] - xprev[ib, 2]) + w * (x[ic, 2] - xprev[ic, 2]))
-    rn = r0 * n0 + r1 * n1 + r2 * n2
-    t0 = r0 - rn * n0; t1 = r1 - rn * n1; t2 = r2 - rn * n2
-    tl = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    f = 0.0
-    if tl > 1e-12:
-        f = 1.0 if tl < mu * pen else mu * pen / tl
-    fl = f / denom
-    d0 = lam * n0 - fl * t0; d1 = lam * n1 - fl * t1; d2 = lam * n2 - fl * t2
-    x[i, 0] += wi * d0; x[i, 1] += wi * d1; x[i, 2] += wi * d2
-    x[ia, 0] -= wa * d0; x[ia, 1] -= wa * d1; x[ia, 2] -= wa * d2
-    x[ib, 0] -= wb * d0; x[ib, 1] -= wb * d1; x[ib, 2] -= wb * d2
-    x[ic, 0] -= wc * d0; x[ic, 1] -= wc * d1; x[ic, 2] -= wc * d2
+def _normal_of(a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Unit normal of triangle abc ((b - a) x (c - a)), zero for a degenerate one."""
+    e10 = b0 - a0; e11 = b1 - a1; e12 = b2 - a2
+    e20 = c0 - a0; e21 = c1 - a1; e22 = c2 - a2
+    n0 = e11 * e22 - e12 * e21
+    n1 = e12 * e20 - e10 * e22
+    n2 = e10 * e21 - e11 * e20
+    ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    if ln < 1e-20:
+        return 0.0, 0.0, 0.0
+    return n0 / ln, n1 / ln, n2 / ln
 
 
 @njit(error_model="numpy")
-def _vertex_normals(x, normals, layers, rows, cols):
-    n_grid = rows * cols
-    for l in range(layers):
-        for r in range(rows):
-            r0 = max(r - 1, 0); r1 = min(r + 1, rows - 1)
-            for c in range(cols):
-                c0 = max(c - 1, 0); c1 = min(c + 1, cols - 1)
-                i = l * n_grid + r * cols + c
-                a = l * n_grid + r * cols + c1; b = l * n_grid + r * cols + c0
-                p = l * n_grid + r1 * cols + c; q = l * n_grid + r0 * cols + c
-                ux = x[a, 0] - x[b, 0]; uy = x[a, 1] - x[b, 1]; uz = x[a, 2] - x[b, 2]
-                vx = x[p, 0] - x[q, 0]; vy = x[p, 1] - x[q, 1]; vz = x[p, 2] - x[q, 2]
-                nx = uy * vz - uz * vy; ny = uz * vx - ux * vz; nz = ux * vy - uy * vx
-                ln = math.sqrt(nx * nx + ny * ny + nz * nz)
-                if ln > 1e-20:
-                    normals[i, 0] = nx / ln; normals[i, 1] = ny / ln; normals[i, 2] = nz / ln
-                else:
-                    normals[i, 0] = 0.0; normals[i, 1] = 0.0; normals[i, 2] = 1.0
+def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_dist, n_cand, reach, thickness, mu):
+    """One Gauss-Seidel pass over the vertex-triangle candidates of one cloth that may touch
+    (nearer than `reach` when listed): push each penetrating vertex one thickness off the triangle,
+    with Coulomb friction on their relative tangential motion over the substep."""
+    for c in range(n_cand):
+        if cand_dist[c] > reach:
+            continue
+        i = cand_v[c]; t = cand_t[c]; side = cand_side[c]
+        ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+        # A vertex one thickness or more off the triangle's plane, on its own side, is at least that
+        # far from the triangle: nothing to resolve (a nm of slack covers the rounding).
+        e10 = x[ib, 0] - x[ia, 0]; e11 = x[ib, 1] - x[ia, 1]; e12 = x[ib, 2] - x[ia, 2]
+        e20 = x[ic, 0] - x[ia, 0]; e21 = x[ic, 1] - x[ia, 1]; e22 = x[ic, 2] - x[ia, 2]
+        m0 = e11 * e22 - e12 * e21; m1 = e12 * e20 - e10 * e22; m2 = e10 * e21 - e11 * e20
+        off = side * ((x[i, 0] - x[ia, 0]) * m0 + (x[i, 1] - x[ia, 1]) * m1 + (x[i, 2] - x[ia, 2]) * m2)
+        if off >= (thickness + 1e-9) * math.sqrt(m0 * m0 + m1 * m1 + m2 * m2):
+            continue
+        u, v, w, inside = _closest_on_triangle(
+            x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
+            x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
+        q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
+        q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
+        q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
+        e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+        if inside == 1:
+            # Face region: keep the vertex on the side it was on, one thickness away from the plane.
+            n0, n1, n2 = _normal_of(x[ia, 0], x[ia, 1], x[ia, 2], x[ib, 0], x[ib, 1], x[ib, 2],
+                                    x[ic, 0], x[ic, 1], x[ic, 2])
+            n0 *= side; n1 *= side; n2 *= side
+            dist = e0 * n0 + e1 * n1 + e2 * n2
+        else:
+            dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            if dist < 1e-12:
+                continue
+            n0 = e0 / dist; n1 = e1 / dist; n2 = e2 / dist
+        pen = thickness - dist
+        if pen <= 0.0:
+            continue
+        wi = inv_w[i]; wa = inv_w[ia] * u; wb = inv_w[ib] * v; wc = inv_w[ic] * w
+        denom = wi + wa * u + wb * v + wc * w
+        if denom == 0.0:
+            continue
+        lam = pen / denom
+        # Relative tangential motion over this substep, for Coulomb friction.
+        r0 = (x[i, 0] - xprev[i, 0]) - (u * (x[ia, 0] - xprev[ia, 0]) + v * (x[ib, 0] - xprev[ib, 0]) + w * (x[ic, 0] - xprev[ic, 0]))
+        r1 = (x[i, 1] - xprev[i, 1]) - (u * (x[ia, 1] - xprev[ia, 1]) + v * (x[ib, 1] - xprev[ib, 1]) + w * (x[ic, 1] - xprev[ic, 1]))
+        r2 = (x[i, 2] - xprev[i, 2]) - (u * (x[ia, 2] - xprev[ia, 2]) + v * (x[ib, 2] - xprev[ib, 2]) + w * (x[ic, 2] - xprev[ic, 2]))
+        rn = r0 * n0 + r1 * n1 + r2 * n2
+        t0 = r0 - rn * n0; t1 = r1 - rn * n1; t2 = r2 - rn * n2
+        tl = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        f = 0.0
+        if tl > 1e-12:
+            f = 1.0 if tl < mu * pen else mu * pen / tl
+        fl = f / denom
+        d0 = lam * n0 - fl * t0; d1 = lam * n1 - fl * t1; d2 = lam * n2 - fl * t2
+        x[i, 0] += wi * d0; x[i, 1] += wi * d1; x[i, 2] += wi * d2
+        x[ia, 0] -= wa * d0; x[ia, 1] -= wa * d1; x[ia, 2] -= wa * d2
+        x[ib, 0] -= wb * d0; x[ib, 1] -= wb * d1; x[ib, 2] -= wb * d2
+        x[ic, 0] -= wc * d0; x[ic, 1] -= wc * d1; x[ic, 2] -= wc * d2
+
+
+# --- Lane-batched sweeps -------------------------------------------------------------------------
+# A group of cloths is stored lane-last, x[V, 3, L]: the same constraint of every cloth of the group
+# is projected in one loop over the lanes, which the compiler turns into SIMD instructions. Each
+# lane computes exactly what the one-cloth sweep computes (same operations in the same order, the
+# early returns written as selects), so results do not depend on how cloths are grouped.
+
+
+@njit(inline="always", error_model="numpy")
+def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
+    for l in range(n_l):
+        dx0 = x[i, 0, l] - x[j, 0, l]
+        dx1 = x[i, 1, l] - x[j, 1, l]
+        dx2 = x[i, 2, l] - x[j, 2, l]
+        length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+        wsum = inv_w[i, l] + inv_w[j, l]
+        skip = length < 1e-12 or wsum == 0.0
+        lam = -(length - rest) / (wsum + alpha_t)
+        s = lam / (1.0 if skip else length)
+        if skip:
+            s = 0.0
+        wi = inv_w[i, l] * s
+        wj = inv_w[j, l] * s
+        x[i, 0, l] += wi * dx0
+        x[i, 1, l] += wi * dx1
+        x[i, 2, l] += wi * dx2
+        x[j, 0, l] -= wj * dx0
+        x[j, 1, l] -= wj * dx1
+        x[j, 2, l] -= wj * dx2
+
+
+@njit(inline="always", error_model="numpy")
+def _bend_lanes(x, inv_w, a, b, c, alpha_t, n_l):
+    # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
+    for l in range(n_l):
+        denom = inv_w[a, l] + 4.0 * inv_w[b, l] + inv_w[c, l] + alpha_t
+        skip = denom == 0.0
+        den = 1.0 if skip else denom
+        wa = 0.0 if skip else inv_w[a, l]
+        wb = 0.0 if skip else 2.0 * inv_w[b, l]
+        wc = 0.0 if skip else inv_w[c, l]
+        for k in range(3):
+            lam = -(x[a, k, l] - 2.0 * x[b, k, l] + x[c, k, l]) / den
+            x[a, k, l] += wa * lam
+            x[b, k, l] -= wb * lam
+            x[c, k, l] += wc * lam
+
+
+@njit(inline="always", error_model="numpy")
+def _min_distance_lanes(x, inv_w, i, j, dmin, n_l):
+    # Unilateral: two vertices two grid steps apart may not come closer than the cloth thickness,
+    # which is what stops the cloth folding over itself within one ring (too close for contacts).
+    for l in range(n_l):
+        dx0 = x[i, 0, l] - x[j, 0, l]
+        dx1 = x[i, 1, l] - x[j, 1, l]
+        dx2 = x[i, 2, l] - x[j, 2, l]
+        l2 = dx0 * dx0 + dx1 * dx1 + dx2 * dx2
+        length = math.sqrt(l2)
+        wsum = inv_w[i, l] + inv_w[j, l]
+        skip = l2 >= dmin * dmin or length < 1e-12 or wsum == 0.0
+        s = (dmin - length) / (1.0 if skip else wsum * length)
+        if skip:
+            s = 0.0
+        wi = inv_w[i, l] * s
+        wj = inv_w[j, l] * s
+        x[i, 0, l] += wi * dx0
+        x[i, 1, l] += wi * dx1
+        x[i, 2, l] += wi * dx2
+        x[j, 0, l] -= wj * dx0
+        x[j, 1, l] -= wj * dx1
+        x[j, 2, l] -= wj * dx2
 
 
 @njit(error_model="numpy")
 def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
                        a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
+    n_l = x.shape[2]
     n_grid = rows * cols
-    for l in range(layers):
-        base = l * n_grid
+    for lay in range(layers):
+        base = lay * n_grid
         # Structural springs along rows, then along columns (two colours each).
         for colour in range(2):
             for r in range(rows):
                 for c in range(colour, cols - 1, 2):
                     i = base + r * cols + c
-                    _project_distance(x, inv_w, i, i + 1, dx, a_stretch)
+                    _distance_lanes(x, inv_w, i, i + 1, dx, a_stretch, n_l)
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
                 for c in range(cols):
                     i = base + r * cols + c
-                    _project_distance(x, inv_w, i, i + cols, dy, a_stretch)
+                    _distance_lanes(x, inv_w, i, i + cols, dy, a_stretch, n_l)
         # Shear springs, both diagonals (two colours each, by row parity).
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
                 for c in range(cols - 1):
                     i = base + r * cols + c
-                    _project_distance(x, inv_w, i, i + cols + 1, dd, a_shear)
+                    _distance_lanes(x, inv_w, i, i + cols + 1, dd, a_shear, n_l)
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
                 for c in range(cols - 1):
                     i = base + r * cols + c
-                    _project_distance(x, inv_w, i + 1, i + cols, dd, a_shear)
+                    _distance_lanes(x, inv_w, i + 1, i + cols, dd, a_shear, n_l)
         # Bending stencils along rows and columns (three colours each).
         for colour in range(3):
             for r in range(rows):
                 for c in range(1 + colour, cols - 1, 3):
                     i = base + r * cols + c
-                    _project_bend(x, inv_w, i - 1, i, i + 1, a_bend_w)
+                    _bend_lanes(x, inv_w, i - 1, i, i + 1, a_bend_w, n_l)
         for colour in range(3):
             for r in range(1 + colour, rows - 1, 3):
                 for c in range(cols):
                     i = base + r * cols + c
-                    _project_bend(x, inv_w, i - cols, i, i + cols, a_bend_f)
+                    _bend_lanes(x, inv_w, i - cols, i, i + cols, a_bend_f, n_l)
         # Skip-one pairs keep a thickness apart (four colours each: pairs c, c+2 with c mod 4 fixed).
         if fold_gap > 0.0:
             for colour in range(4):
                 for r in range(rows):
                     for c in range(colour, cols - 2, 4):
                         i = base + r * cols + c
-                        _project_min_distance(x, inv_w, i, i + 2, fold_gap)
+                        _min_distance_lanes(x, inv_w, i, i + 2, fold_gap, n_l)
             for colour in range(4):
                 for r in range(colour, rows - 2, 4):
                     for c in range(cols):
                         i = base + r * cols + c
-                        _project_min_distance(x, inv_w, i, i + 2 * cols, fold_gap)
+                        _min_distance_lanes(x, inv_w, i, i + 2 * cols, fold_gap, n_l)
     for s in range(stitches.shape[0]):
-        _project_distance(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch)
+        _distance_lanes(x, inv_w, stitches[s, 0], stitches[s, 1], gap, a_stitch, n_l)
+
+
+@njit(error_model="numpy")
+def _vertex_normals(x, normals, layers, rows, cols):
+    n_l = x.shape[2]
+    n_grid = rows * cols
+    for lay in range(layers):
+        for r in range(rows):
+            r0 = max(r - 1, 0); r1 = min(r + 1, rows - 1)
+            for c in range(cols):
+                c0 = max(c - 1, 0); c1 = min(c + 1, cols - 1)
+                i = lay * n_grid + r * cols + c
+                a = lay * n_grid + r * cols + c1; b = lay * n_grid + r * cols + c0
+                p = lay * n_grid + r1 * cols + c; q = lay * n_grid + r0 * cols + c
+                for l in range(n_l):
+                    ux = x[a, 0, l] - x[b, 0, l]; uy = x[a, 1, l] - x[b, 1, l]; uz = x[a, 2, l] - x[b, 2, l]
+                    vx = x[p, 0, l] - x[q, 0, l]; vy = x[p, 1, l] - x[q, 1, l]; vz = x[p, 2, l] - x[q, 2, l]
+                    nx = uy * vz - uz * vy; ny = uz * vx - ux * vz; nz = ux * vy - uy * vx
+                    ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+                    flat = not (ln > 1e-20)
+                    d = 1.0 if flat else ln
+                    normals[i, 0, l] = 0.0 if flat else nx / d
+                    normals[i, 1, l] = 0.0 if flat else ny / d
+                    normals[i, 2, l] = 1.0 if flat else nz / d
 
 
 @njit(error_model="numpy")
@@ -385,74 +425,169 @@ def _smooth_velocities(vel, tmp, inv_w, layers, rows, cols, zeta):
     # Internal (material) damping: pull each vertex's velocity towards the mean of its grid
     # neighbours. Uniform motion is untouched, so falling and sliding are not slowed; deformation
     # modes (flapping loops, ridge jitter) decay at about `zeta` per frame.
+    n_l = vel.shape[2]
     n_grid = rows * cols
-    for l in range(layers):
+    for lay in range(layers):
         for r in range(rows):
             for c in range(cols):
-                i = l * n_grid + r * cols + c
-                n = 0
-                s0 = 0.0; s1 = 0.0; s2 = 0.0
-                if c > 0:
-                    s0 += vel[i - 1, 0]; s1 += vel[i - 1, 1]; s2 += vel[i - 1, 2]; n += 1
-                if c < cols - 1:
-                    s0 += vel[i + 1, 0]; s1 += vel[i + 1, 1]; s2 += vel[i + 1, 2]; n += 1
-                if r > 0:
-                    s0 += vel[i - cols, 0]; s1 += vel[i - cols, 1]; s2 += vel[i - cols, 2]; n += 1
-                if r < rows - 1:
-                    s0 += vel[i + cols, 0]; s1 += vel[i + cols, 1]; s2 += vel[i + cols, 2]; n += 1
-                if inv_w[i] > 0.0:
-                    tmp[i, 0] = vel[i, 0] + zeta * (s0 / n - vel[i, 0])
-                    tmp[i, 1] = vel[i, 1] + zeta * (s1 / n - vel[i, 1])
-                    tmp[i, 2] = vel[i, 2] + zeta * (s2 / n - vel[i, 2])
-                else:
-                    tmp[i, 0] = vel[i, 0]; tmp[i, 1] = vel[i, 1]; tmp[i, 2] = vel[i, 2]
-    vel[:, :] = tmp
+                i = lay * n_grid + r * cols + c
+                n = (1 if c > 0 else 0) + (1 if c < cols - 1 else 0) + (1 if r > 0 else 0) + (1 if r < rows - 1 else 0)
+                for k in range(3):
+                    for l in range(n_l):
+                        s = 0.0
+                        if c > 0:
+                            s += vel[i - 1, k, l]
+                        if c < cols - 1:
+                            s += vel[i + 1, k, l]
+                        if r > 0:
+                            s += vel[i - cols, k, l]
+                        if r < rows - 1:
+                            s += vel[i + cols, k, l]
+                        v = vel[i, k, l]
+                        tmp[i, k, l] = v + zeta * (s / n - v) if inv_w[i, l] > 0.0 else v
+    vel[:, :, :] = tmp
 
 
-@njit(inline="always", error_model="numpy")
-def _long_range_attach(x, inv_w, limit, anchor, n_grid):
+@njit(error_model="numpy")
+def _long_range_attach(x, inv_w, limit, anchor):
     # Long-range attachments (Kim et al. 2012): no vertex of the held layer may be farther from
     # the held vertex than along the flat cloth (`limit`, the rest distances from the anchor, set at
     # the grasp), which stops the stretch of a hanging cloth that a single Gauss-Seidel sweep
-    # cannot propagate through 20 springs.
-    layer = anchor // n_grid
-    for i in range(layer * n_grid, (layer + 1) * n_grid):
-        if inv_w[i] == 0.0:
-            continue
-        d0 = x[i, 0] - x[anchor, 0]; d1 = x[i, 1] - x[anchor, 1]; d2 = x[i, 2] - x[anchor, 2]
-        l2 = d0 * d0 + d1 * d1 + d2 * d2
-        lim = limit[i]
-        if l2 > lim * lim and l2 > 0.0:
+    # cannot propagate through 20 springs. `limit[i, l]` is +inf where lane l holds nothing or
+    # vertex i is on another layer; `anchor[k, l]` is the held vertex (it does not move here).
+    n_l = x.shape[2]
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            d0 = x[i, 0, l] - anchor[0, l]; d1 = x[i, 1, l] - anchor[1, l]; d2 = x[i, 2, l] - anchor[2, l]
+            l2 = d0 * d0 + d1 * d1 + d2 * d2
+            lim = limit[i, l]
+            pull = inv_w[i, l] != 0.0 and l2 > lim * lim and l2 > 0.0
             length = math.sqrt(l2)
-            s = (lim - length) / length
-            x[i, 0] += s * d0; x[i, 1] += s * d1; x[i, 2] += s * d2
+            s = (lim - length) / (length if pull else 1.0)
+            if not pull:
+                s = 0.0
+            x[i, 0, l] += s * d0; x[i, 1, l] += s * d1; x[i, 2, l] += s * d2
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
-              faces, vert_tris, stitches, seam_vertex,
-              grip_pos, grip_active, grip_verts, prog_len, settle_frames,
-              frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
-              damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
-              table_z, self_collision, settle_dist, settle_window, strain_limit,
-              out_frames, out_status, out_contacts, out_builds):
-    """Simulate every cloth of the batch through its gripper programme, in place.
+@njit(error_model="numpy")
+def _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity):
+    # Predict positions: normal air drag, isotropic damping and gravity on the free vertices.
+    n_l = x.shape[2]
+    keep = 1.0 - damping * h
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            xprev[i, 0, l] = x[i, 0, l]; xprev[i, 1, l] = x[i, 1, l]; xprev[i, 2, l] = x[i, 2, l]
+            free = inv_w[i, l] > 0.0
+            v0 = vel[i, 0, l]; v1 = vel[i, 1, l]; v2 = vel[i, 2, l]
+            n0 = normals[i, 0, l]; n1 = normals[i, 1, l]; n2 = normals[i, 2, l]
+            vn = v0 * n0 + v1 * n1 + v2 * n2
+            # Quadratic drag on the normal velocity, capped so it never reverses it.
+            cut = min(1.0, drag_factor * abs(vn) * h)
+            w0 = (v0 - cut * vn * n0) * keep
+            w1 = (v1 - cut * vn * n1) * keep
+            w2 = ((v2 - cut * vn * n2) - gravity * h) * keep
+            vel[i, 0, l] = w0 if free else v0
+            vel[i, 1, l] = w1 if free else v1
+            vel[i, 2, l] = w2 if free else v2
+            x[i, 0, l] = x[i, 0, l] + w0 * h if free else x[i, 0, l]
+            x[i, 1, l] = x[i, 1, l] + w1 * h if free else x[i, 1, l]
+            x[i, 2, l] = x[i, 2, l] + w2 * h if free else x[i, 2, l]
 
-    Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
-    grip_verts `[B, G, K]`; out_frames, out_status, out_contacts, out_builds `[B]` (out_builds: how
-    often the self-collision candidate list was rebuilt).
-    """
-    n_batch = x_all.shape[0]
+
+@njit(error_model="numpy")
+def _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h):
+    # Table: push out of the plane, Coulomb friction on the tangential displacement; then the
+    # velocities from the positions.
+    n_l = x.shape[2]
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            z = x[i, 2, l]
+            hit = z < floor_z and inv_w[i, l] > 0.0
+            pen = floor_z - z
+            t0 = x[i, 0, l] - xprev[i, 0, l]; t1 = x[i, 1, l] - xprev[i, 1, l]
+            tl = math.sqrt(t0 * t0 + t1 * t1)
+            slide = hit and tl > 0.0
+            f = 1.0 if tl < friction * pen else friction * pen / (tl if slide else 1.0)
+            if not slide:
+                f = 0.0
+            x[i, 2, l] = floor_z if hit else z
+            x[i, 0, l] -= f * t0; x[i, 1, l] -= f * t1
+            for d in range(3):
+                vel[i, d, l] = (x[i, d, l] - xprev[i, d, l]) * inv_h
+
+
+@njit(error_model="numpy")
+def _moved_since_build(x, x_build, moved2):
+    # Largest displacement of a vertex since the candidate list was built, relative to the centre
+    # of the displacements' bounding box, squared: `moved2[l]`.
+    n_l = x.shape[2]
+    lo = np.full((3, n_l), 1e30)
+    hi = np.full((3, n_l), -1e30)
+    for i in range(x.shape[0]):
+        for d in range(3):
+            for l in range(n_l):
+                e = x[i, d, l] - x_build[i, d, l]
+                lo[d, l] = min(lo[d, l], e)
+                hi[d, l] = max(hi[d, l], e)
+    for l in range(n_l):
+        moved2[l] = 0.0
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            m2 = ((x[i, 0, l] - x_build[i, 0, l] - 0.5 * (lo[0, l] + hi[0, l])) ** 2
+                  + (x[i, 1, l] - x_build[i, 1, l] - 0.5 * (lo[1, l] + hi[1, l])) ** 2
+                  + (x[i, 2, l] - x_build[i, 2, l] - 0.5 * (lo[2, l] + hi[2, l])) ** 2)
+            moved2[l] = max(moved2[l], m2)
+
+
+@njit(error_model="numpy")
+def _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain):
+    # Per lane: all state finite, the largest squared speed and the largest structural strain.
+    n_l = x.shape[2]
+    n_grid = rows * cols
+    for l in range(n_l):
+        finite[l] = True; vmax2[l] = 0.0; strain[l] = 0.0
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            ok = True
+            for d in range(3):
+                if not math.isfinite(x[i, d, l]) or not math.isfinite(vel[i, d, l]):
+                    ok = False
+            finite[l] = finite[l] and ok
+            s2 = vel[i, 0, l] * vel[i, 0, l] + vel[i, 1, l] * vel[i, 1, l] + vel[i, 2, l] * vel[i, 2, l]
+            vmax2[l] = max(vmax2[l], s2)
+    for lay in range(layers):
+        for r in range(rows):
+            for c in range(cols - 1):
+                i = lay * n_grid + r * cols + c
+                for l in range(n_l):
+                    e = math.sqrt((x[i, 0, l] - x[i + 1, 0, l]) ** 2 + (x[i, 1, l] - x[i + 1, 1, l]) ** 2
+                                  + (x[i, 2, l] - x[i + 1, 2, l]) ** 2)
+                    strain[l] = max(strain[l], abs(e / dx - 1.0))
+        for r in range(rows - 1):
+            for c in range(cols):
+                i = lay * n_grid + r * cols + c
+                j = i + cols
+                for l in range(n_l):
+                    e = math.sqrt((x[i, 0, l] - x[j, 0, l]) ** 2 + (x[i, 1, l] - x[j, 1, l]) ** 2
+                                  + (x[i, 2, l] - x[j, 2, l]) ** 2)
+                    strain[l] = max(strain[l], abs(e / dy - 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
+               faces, vert_tris, stitches, seam_vertex,
+               grip_pos, grip_active, grip_verts, prog_len, settle_frames,
+               frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
+               damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
+               table_z, self_collision, settle_dist, settle_window, strain_limit,
+               out_frames, out_status, out_contacts, out_builds):
+    """Simulate the cloths `members` of the batch, `n_l` at a time in lanes; a lane whose cloth has
+    finished takes the next one, so lanes stay busy while cloths end at different frames."""
     n_v = x_all.shape[1]
     n_g = grip_pos.shape[1]
     n_k = grip_verts.shape[2]
     h = frame_dt / substeps
-    h2 = h * h
-    a_stretch = 1.0 / (k_stretch * h2)
-    a_shear = 1.0 / (k_shear * h2)
-    a_bend_w = 1.0 / (k_bend_w * h2) if k_bend_w > 0 else 1e30
-    a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
-    a_stitch = 1.0 / (k_stitch * h2)
+    inv_h = 1.0 / h
     dd = math.sqrt(dx * dx + dy * dy)
     # Longest triangle side to allow for when looking for triangles through a ring-2 vertex:
     # the rest diagonal plus the few percent a cloth stretches.
@@ -471,208 +606,277 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
         g_layer[i] = i // n_grid
         g_row[i] = (i % n_grid) // cols
         g_col[i] = i % cols
-    for b in prange(n_batch):
-        x = x_all[b]
-        vel = v_all[b]
-        xprev = np.empty_like(x)
-        x_check = x.copy()
-        vel_tmp = np.empty_like(vel)
-        inv_w = inv_mass.copy()
-        normals = np.zeros_like(x)
-        offsets = np.zeros((n_g, n_k, 3))
-        lra_limit = np.zeros((n_g, n_v))
-        held = np.zeros(n_g, dtype=np.bool_)
-        cand_v = np.empty(max_cand, dtype=np.int64)
-        cand_t = np.empty(max_cand, dtype=np.int64)
-        cand_side = np.empty(max_cand)
-        cand_dist = np.empty(max_cand)
-        since_build = 0.0
-        stamp = np.empty(faces.shape[0], dtype=np.int64)
-        bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
-        bucket_items = np.empty(n_v, dtype=np.int64)
-        cells = np.empty(n_v, dtype=np.int64)
-        fill = np.empty(n_buckets + 1, dtype=np.int64)
-        status = STATUS_OK
-        calm = 0
-        frame = 0
-        n_t = prog_len[b]
-        total = n_t + settle_frames[b]
-        contacts = 0
-        vmax_prev = 0.0
-        n_cand = 0
-        n_builds = 0
-        skin = 0.0
-        x_build = x.copy()
-        for i in range(n_v):
-            vmax_prev = max(vmax_prev, math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2))
-        while frame < total:
-            # Grasp and release at frame boundaries.
+    # Lane state.
+    x = np.zeros((n_v, 3, n_l))
+    vel = np.zeros((n_v, 3, n_l))
+    xprev = np.zeros((n_v, 3, n_l))
+    x_check = np.zeros((n_v, 3, n_l))
+    x_build = np.zeros((n_v, 3, n_l))
+    vel_tmp = np.zeros((n_v, 3, n_l))
+    normals = np.zeros((n_v, 3, n_l))
+    inv_w = np.zeros((n_v, n_l))
+    lra_limit = np.full((n_g, n_v, n_l), np.inf)
+    anchor = np.zeros((n_g, 3, n_l))
+    offsets = np.zeros((n_l, n_g, n_k, 3))
+    held = np.zeros((n_l, n_g), dtype=np.bool_)
+    cand_v = np.empty((n_l, max_cand), dtype=np.int64)
+    cand_t = np.empty((n_l, max_cand), dtype=np.int64)
+    cand_side = np.empty((n_l, max_cand))
+    cand_dist = np.empty((n_l, max_cand))
+    # Scratch of a candidate rebuild and of contact resolution, shared by the lanes (one at a time).
+    xs = np.zeros((n_v, 3))
+    vs = np.zeros((n_v, 3))
+    stamp = np.empty(faces.shape[0], dtype=np.int64)
+    bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
+    bucket_items = np.empty(n_v, dtype=np.int64)
+    cells = np.empty(n_v, dtype=np.int64)
+    fill = np.empty(n_buckets + 1, dtype=np.int64)
+    cloth = -np.ones(n_l, dtype=np.int64)
+    frame = np.zeros(n_l, dtype=np.int64)
+    status = np.zeros(n_l, dtype=np.int64)
+    calm = np.zeros(n_l, dtype=np.int64)
+    contacts = np.zeros(n_l, dtype=np.int64)
+    n_cand = np.zeros(n_l, dtype=np.int64)
+    n_builds = np.zeros(n_l, dtype=np.int64)
+    vmax_prev = np.zeros(n_l)
+    since_build = np.zeros(n_l)
+    skin = np.zeros(n_l)
+    moved2 = np.zeros(n_l)
+    finite = np.zeros(n_l, dtype=np.bool_)
+    vmax2 = np.zeros(n_l)
+    strain = np.zeros(n_l)
+    queue = 0
+    n_active = 0
+    for l in range(n_l):
+        cloth[l] = -1
+    while True:
+        # Fill idle lanes with the next cloths (a cloth with no frames at all ends on the spot).
+        for l in range(n_l):
+            while cloth[l] < 0 and queue < members.shape[0]:
+                b = members[queue]
+                queue += 1
+                if prog_len[b] + settle_frames[b] == 0:
+                    out_frames[b] = 0; out_status[b] = STATUS_OK; out_contacts[b] = 0; out_builds[b] = 0
+                    continue
+                cloth[l] = b
+                n_active += 1
+                vm = 0.0
+                for i in range(n_v):
+                    inv_w[i, l] = inv_mass[i]
+                    for d in range(3):
+                        x[i, d, l] = x_all[b, i, d]
+                        vel[i, d, l] = v_all[b, i, d]
+                        x_check[i, d, l] = x_all[b, i, d]
+                        x_build[i, d, l] = x_all[b, i, d]
+                    vm = max(vm, math.sqrt(v_all[b, i, 0] ** 2 + v_all[b, i, 1] ** 2 + v_all[b, i, 2] ** 2))
+                vmax_prev[l] = vm
+                for g in range(n_g):
+                    held[l, g] = False
+                    for i in range(n_v):
+                        lra_limit[g, i, l] = np.inf
+                frame[l] = 0; status[l] = STATUS_OK; calm[l] = 0; contacts[l] = 0; n_cand[l] = 0
+                n_builds[l] = 0; since_build[l] = 0.0; skin[l] = 0.0
+        if n_active == 0:
+            break
+        # Grasp and release at frame boundaries.
+        for l in range(n_l):
+            b = cloth[l]
+            if b < 0:
+                continue
+            f = frame[l]
+            n_t = prog_len[b]
             for g in range(n_g):
-                on = frame < n_t and grip_active[b, g, frame]
-                if on and not held[g]:
+                on = f < n_t and grip_active[b, g, f]
+                if on and not held[l, g]:
                     for k in range(n_k):
                         vi = grip_verts[b, g, k]
                         if vi >= 0:
                             for d in range(3):
-                                offsets[g, k, d] = x[vi, d] - grip_pos[b, g, frame, d]
-                            inv_w[vi] = 0.0
-                    held[g] = True
+                                offsets[l, g, k, d] = x[vi, d, l] - grip_pos[b, g, f, d]
+                            inv_w[vi, l] = 0.0
+                    held[l, g] = True
                     a = grip_verts[b, g, 0]
                     if a >= 0:
                         for i in range(n_v):
-                            lra_limit[g, i] = math.sqrt((rest[i, 0] - rest[a, 0]) ** 2 + (rest[i, 1] - rest[a, 1]) ** 2)
-                elif held[g] and not on:
+                            lim = math.sqrt((rest[i, 0] - rest[a, 0]) ** 2 + (rest[i, 1] - rest[a, 1]) ** 2)
+                            lra_limit[g, i, l] = lim if g_layer[i] == g_layer[a] else np.inf
+                elif held[l, g] and not on:
                     for k in range(n_k):
                         vi = grip_verts[b, g, k]
                         if vi >= 0:
-                            inv_w[vi] = inv_mass[vi]
-                    held[g] = False
-            _vertex_normals(x, normals, layers, rows, cols)
-            for s in range(substeps):
-                if self_collision:
-                    # Verlet list: pairs within thickness + skin stay the only possible contacts
-                    # until some vertex has moved skin / 2 since the list was built, relative to a
-                    # common translation c of the whole cloth (two points approach by at most
-                    # |d_i - c| + |d_j - c|, and a point of a triangle moves by a convex combination
-                    # of its corners' d, so a cloth carried or falling as a whole keeps its list);
-                    # c is the centre of the displacements' bounding box. Checked every substep,
-                    # so the look-ahead is one substep of the fastest vertex, not a frame.
-                    lo0 = 1e30; lo1 = 1e30; lo2 = 1e30; hi0 = -1e30; hi1 = -1e30; hi2 = -1e30
+                            inv_w[vi, l] = inv_mass[vi]
+                    held[l, g] = False
                     for i in range(n_v):
-                        e0 = x[i, 0] - x_build[i, 0]; e1 = x[i, 1] - x_build[i, 1]; e2 = x[i, 2] - x_build[i, 2]
-                        lo0 = min(lo0, e0); lo1 = min(lo1, e1); lo2 = min(lo2, e2)
-                        hi0 = max(hi0, e0); hi1 = max(hi1, e1); hi2 = max(hi2, e2)
-                    c0 = 0.5 * (lo0 + hi0); c1 = 0.5 * (lo1 + hi1); c2 = 0.5 * (lo2 + hi2)
-                    moved2 = 0.0
-                    for i in range(n_v):
-                        m2 = ((x[i, 0] - x_build[i, 0] - c0) ** 2 + (x[i, 1] - x_build[i, 1] - c1) ** 2
-                              + (x[i, 2] - x_build[i, 2] - c2) ** 2)
-                        if m2 > moved2:
-                            moved2 = m2
-                    if n_builds == 0 or math.sqrt(moved2) + vmax_prev * h > 0.5 * skin:
+                        lra_limit[g, i, l] = np.inf
+        _vertex_normals(x, normals, layers, rows, cols)
+        for s in range(substeps):
+            if self_collision:
+                # Verlet list: pairs within thickness + skin stay the only possible contacts
+                # until some vertex has moved skin / 2 since the list was built, relative to a
+                # common translation c of the whole cloth (two points approach by at most
+                # |d_i - c| + |d_j - c|, and a point of a triangle moves by a convex combination
+                # of its corners' d, so a cloth carried or falling as a whole keeps its list);
+                # c is the centre of the displacements' bounding box. Checked every substep,
+                # so the look-ahead is one substep of the fastest vertex, not a frame.
+                _moved_since_build(x, x_build, moved2)
+                for l in range(n_l):
+                    if cloth[l] < 0:
+                        continue
+                    if n_builds[l] == 0 or math.sqrt(moved2[l]) + vmax_prev[l] * h > 0.5 * skin[l]:
                         # The skin follows the fastest vertex: six frames of its motion plus 3 mm, up to the margin.
-                        skin = min(margin, max(1e-3, 6.0 * vmax_prev * frame_dt + 3e-3))
-                        radius_vt = thickness + skin
-                        n_cand = _build_candidates(x, vel, faces, vert_tris, seam_vertex, radius_vt, thickness,
-                                                   frame_dt, edge_max, n_grid, rows, cols, g_layer, g_row, g_col,
-                                                   cand_v, cand_t, cand_side, cand_dist, stamp, bucket_start,
-                                                   bucket_items, cells, fill)
-                        since_build = 0.0
-                        x_build[:, :] = x
-                        n_builds += 1
-                        contacts = max(contacts, n_cand)
-                frac = (s + 1.0) / substeps
-                for i in range(n_v):
-                    for d in range(3):
-                        xprev[i, d] = x[i, d]
-                    if inv_w[i] > 0.0:
-                        vn = vel[i, 0] * normals[i, 0] + vel[i, 1] * normals[i, 1] + vel[i, 2] * normals[i, 2]
-                        # Quadratic drag on the normal velocity, capped so it never reverses it.
-                        cut = min(1.0, drag_factor * abs(vn) * h)
-                        keep = 1.0 - damping * h
-                        for d in range(3):
-                            vd = vel[i, d] - cut * vn * normals[i, d]
-                            if d == 2:
-                                vd -= gravity * h
-                            vel[i, d] = vd * keep
-                            x[i, d] += vel[i, d] * h
+                        skin[l] = min(margin, max(1e-3, 6.0 * vmax_prev[l] * frame_dt + 3e-3))
+                        radius_vt = thickness + skin[l]
+                        for i in range(n_v):
+                            for d in range(3):
+                                xs[i, d] = x[i, d, l]
+                                vs[i, d] = vel[i, d, l]
+                                x_build[i, d, l] = x[i, d, l]
+                        n_cand[l] = _build_candidates(xs, vs, faces, vert_tris, seam_vertex, radius_vt,
+                                                      thickness, frame_dt, edge_max, n_grid, rows, cols, g_layer,
+                                                      g_row, g_col, cand_v[l], cand_t[l], cand_side[l], cand_dist[l],
+                                                      stamp, bucket_start, bucket_items, cells, fill)
+                        since_build[l] = 0.0
+                        n_builds[l] += 1
+                        contacts[l] = max(contacts[l], n_cand[l])
+            frac = (s + 1.0) / substeps
+            _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity)
+            for l in range(n_l):
+                b = cloth[l]
+                if b < 0:
+                    continue
+                f = frame[l]
+                f0 = f - 1 if f > 0 else 0
                 for g in range(n_g):
-                    if held[g]:
+                    if held[l, g]:
                         for k in range(n_k):
                             vi = grip_verts[b, g, k]
                             if vi >= 0:
-                                f0 = frame - 1 if frame > 0 else 0
                                 for d in range(3):
-                                    p = (1.0 - frac) * grip_pos[b, g, f0, d] + frac * grip_pos[b, g, frame, d]
-                                    x[vi, d] = p + offsets[g, k, d]
-                _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                                   a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
-                for g in range(n_g):
-                    if held[g] and grip_verts[b, g, 0] >= 0:
-                        _long_range_attach(x, inv_w, lra_limit[g], grip_verts[b, g, 0], n_grid)
+                                    p = (1.0 - frac) * grip_pos[b, g, f0, d] + frac * grip_pos[b, g, f, d]
+                                    x[vi, d, l] = p + offsets[l, g, k, d]
+            _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
+                               a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
+            for g in range(n_g):
+                any_held = False
+                for l in range(n_l):
+                    b = cloth[l]
+                    if b >= 0 and held[l, g] and grip_verts[b, g, 0] >= 0:
+                        any_held = True
+                        a = grip_verts[b, g, 0]
+                        for d in range(3):
+                            anchor[g, d, l] = x[a, d, l]
+                if any_held:
+                    _long_range_attach(x, inv_w, lra_limit[g], anchor[g])
+            for l in range(n_l):
+                if cloth[l] < 0:
+                    continue
                 # A pair that started farther than thickness + twice the fastest motion since cannot
                 # touch yet: skip it without the closest-point test.
-                since_build += vmax_prev * h
-                reach2 = thickness + 2.0 * since_build + 5e-4
-                for c in range(n_cand):
-                    if cand_dist[c] > reach2:
-                        continue
-                    _resolve_contact(x, xprev, inv_w, faces, cand_v[c], cand_t[c], cand_side[c],
-                                     thickness, self_friction)
-                # Table: push out of the plane, Coulomb friction on the tangential displacement.
-                for i in range(n_v):
-                    if x[i, 2] < floor_z and inv_w[i] > 0.0:
-                        pen = floor_z - x[i, 2]
-                        x[i, 2] = floor_z
-                        t0 = x[i, 0] - xprev[i, 0]; t1 = x[i, 1] - xprev[i, 1]
-                        tl = math.sqrt(t0 * t0 + t1 * t1)
-                        if tl > 0.0:
-                            f = 1.0 if tl < friction * pen else friction * pen / tl
-                            x[i, 0] -= f * t0; x[i, 1] -= f * t1
-                inv_h = 1.0 / h
-                for i in range(n_v):
-                    for d in range(3):
-                        vel[i, d] = (x[i, d] - xprev[i, d]) * inv_h
-            if internal_damping > 0.0:
-                _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
-            frame += 1
-            # Health and rest, once a frame.
-            vmax2 = 0.0
-            finite = True
-            for i in range(n_v):
-                for d in range(3):
-                    if not math.isfinite(x[i, d]) or not math.isfinite(vel[i, d]):
-                        finite = False
-                s2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
-                if s2 > vmax2:
-                    vmax2 = s2
-            vmax_prev = math.sqrt(vmax2)
+                since_build[l] += vmax_prev[l] * h
+                reach = thickness + 2.0 * since_build[l] + 5e-4
+                if n_cand[l] > 0:
+                    # In place on the lane (a copy to vertex-major order measured no faster).
+                    _resolve_contacts(x[:, :, l], xprev[:, :, l], inv_w[:, l], faces, cand_v[l], cand_t[l],
+                                      cand_side[l], cand_dist[l], n_cand[l], reach, thickness, self_friction)
+            _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h)
+        if internal_damping > 0.0:
+            _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
+        # Health and rest, once a frame.
+        _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain)
+        for l in range(n_l):
+            b = cloth[l]
+            if b < 0:
+                continue
+            frame[l] += 1
+            f = frame[l]
+            n_t = prog_len[b]
+            vmax_prev[l] = math.sqrt(vmax2[l])
             for g in range(n_g):
-                if held[g] and frame < n_t:
+                if held[l, g] and f < n_t:
                     # A gripper can pull the cloth faster than it moved last frame.
-                    f1 = frame if frame < n_t else n_t - 1
                     gs = 0.0
                     for d in range(3):
-                        gs += (grip_pos[b, g, f1, d] - grip_pos[b, g, frame - 1, d]) ** 2
-                    vmax_prev = max(vmax_prev, 2.0 * math.sqrt(gs) / frame_dt)
-            if not finite:
-                status = STATUS_NONFINITE
-                break
-            strain = 0.0
-            for l in range(layers):
-                for r in range(rows):
-                    for c in range(cols - 1):
-                        i = l * n_grid + r * cols + c
-                        e = math.sqrt((x[i, 0] - x[i + 1, 0]) ** 2 + (x[i, 1] - x[i + 1, 1]) ** 2 + (x[i, 2] - x[i + 1, 2]) ** 2)
-                        strain = max(strain, abs(e / dx - 1.0))
-                for r in range(rows - 1):
-                    for c in range(cols):
-                        i = l * n_grid + r * cols + c
-                        j = i + cols
-                        e = math.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 + (x[i, 2] - x[j, 2]) ** 2)
-                        strain = max(strain, abs(e / dy - 1.0))
-            if strain > strain_limit:
-                status = STATUS_EXPLODED
-                break
-            if frame >= n_t and settle_dist > 0.0:
+                        gs += (grip_pos[b, g, f, d] - grip_pos[b, g, f - 1, d]) ** 2
+                    vmax_prev[l] = max(vmax_prev[l], 2.0 * math.sqrt(gs) / frame_dt)
+            done = False
+            if not finite[l]:
+                status[l] = STATUS_NONFINITE
+                done = True
+            elif strain[l] > strain_limit:
+                status[l] = STATUS_EXPLODED
+                done = True
+            elif f >= n_t and settle_dist > 0.0:
                 # At rest when, over the last window, vertices moved settle_dist on average and
                 # none more than ten times that (contacts at fold ridges jitter by about a mm).
-                calm += 1
-                if calm >= settle_window:
-                    moved2 = 0.0
+                calm[l] += 1
+                if calm[l] >= settle_window:
+                    mv2 = 0.0
                     moved_sum = 0.0
                     for i in range(n_v):
-                        m2 = (x[i, 0] - x_check[i, 0]) ** 2 + (x[i, 1] - x_check[i, 1]) ** 2 + (x[i, 2] - x_check[i, 2]) ** 2
+                        m2 = ((x[i, 0, l] - x_check[i, 0, l]) ** 2 + (x[i, 1, l] - x_check[i, 1, l]) ** 2
+                              + (x[i, 2, l] - x_check[i, 2, l]) ** 2)
                         moved_sum += math.sqrt(m2)
-                        if m2 > moved2:
-                            moved2 = m2
-                    if moved_sum < settle_dist * n_v and moved2 < 100.0 * settle_dist * settle_dist:
-                        break
-                    calm = 0
-                    x_check[:, :] = x
-            elif frame == n_t - 1 or n_t == 0:
-                x_check[:, :] = x
-        out_frames[b] = frame
-        out_status[b] = status
-        out_contacts[b] = contacts
-        out_builds[b] = n_builds
+                        if m2 > mv2:
+                            mv2 = m2
+                    if moved_sum < settle_dist * n_v and mv2 < 100.0 * settle_dist * settle_dist:
+                        done = True
+                    else:
+                        calm[l] = 0
+                        x_check[:, :, l] = x[:, :, l]
+            elif f == n_t - 1 or n_t == 0:
+                x_check[:, :, l] = x[:, :, l]
+            if f >= n_t + settle_frames[b]:
+                done = True
+            if done:
+                for i in range(n_v):
+                    for d in range(3):
+                        x_all[b, i, d] = x[i, d, l]
+                        v_all[b, i, d] = vel[i, d, l]
+                out_frames[b] = f
+                out_status[b] = status[l]
+                out_contacts[b] = contacts[l]
+                out_builds[b] = n_builds[l]
+                cloth[l] = -1
+                n_active -= 1
+                # An idle lane holds nothing and moves nothing.
+                for i in range(n_v):
+                    inv_w[i, l] = 0.0
+                for g in range(n_g):
+                    held[l, g] = False
+                    for i in range(n_v):
+                        lra_limit[g, i, l] = np.inf
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
+              faces, vert_tris, stitches, seam_vertex,
+              grip_pos, grip_active, grip_verts, prog_len, settle_frames,
+              frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
+              damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
+              table_z, self_collision, settle_dist, settle_window, strain_limit,
+              n_groups, lanes, out_frames, out_status, out_contacts, out_builds):
+    """Simulate every cloth of the batch through its gripper programme, in place.
+
+    The batch is dealt to `n_groups` groups (one per thread), each run `lanes` cloths at a time.
+    Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
+    grip_verts `[B, G, K]`; out_frames, out_status, out_contacts, out_builds `[B]` (out_builds: how
+    often the self-collision candidate list was rebuilt).
+    """
+    n_batch = x_all.shape[0]
+    h = frame_dt / substeps
+    h2 = h * h
+    a_stretch = 1.0 / (k_stretch * h2)
+    a_shear = 1.0 / (k_shear * h2)
+    a_bend_w = 1.0 / (k_bend_w * h2) if k_bend_w > 0 else 1e30
+    a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
+    a_stitch = 1.0 / (k_stitch * h2)
+    for grp in prange(n_groups):
+        members = np.arange(grp, n_batch, n_groups)
+        if members.shape[0] == 0:
+            continue
+        _run_group(members, min(lanes, members.shape[0]), x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
+                   faces, vert_tris, stitches, seam_vertex, grip_pos, grip_active, grip_verts, prog_len,
+                   settle_frames, frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
+                   damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
+                   table_z, self_collision, settle_dist, settle_window, strain_limit,
+                   out_frames, out_status, out_contacts, out_builds)

@@ -90,11 +90,13 @@ class ClothSimulator:
             to rest and stops early; 0 disables early stopping.
         strain_limit: an edge stretched or compressed by more than this fraction marks the cloth
             as exploded.
+        lanes: how many cloths one thread of the compiled kernel advances together (SIMD over
+            cloths); results do not depend on it.
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
                  step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.0005,
-                 settle_window: int = 24, strain_limit: float = 0.5) -> None:
+                 settle_window: int = 24, strain_limit: float = 0.5, lanes: int = 16) -> None:
         self.template = template
         self.params = params or ClothParams()
         self.step = step or StepParams()
@@ -107,6 +109,9 @@ class ClothSimulator:
         self.settle_dist = float(settle_dist)
         self.settle_window = int(settle_window)
         self.strain_limit = float(strain_limit)
+        if int(lanes) != lanes or lanes < 1:
+            raise ValueError(f"lanes: expected an integer >= 1, got {lanes!r}")
+        self.lanes = int(lanes)
         self.masses = lumped_masses(template, self.params)
         self.inv_mass = 1.0 / self.masses
         self.vert_tris = vertex_triangles(template)
@@ -169,7 +174,7 @@ class ClothSimulator:
         p, t, s = self.params, self.template, self.step
         k = self.spring_constants()
         dx, dy = t.spacing
-        # Cloths finish at different frames (early rest, redraws): threads take one cloth at a time.
+        # One group of cloths per thread; within a group, a lane whose cloth ends takes the next.
         with numba.parallel_chunksize(1):
             _kernels.run_batch(
                 x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
@@ -180,5 +185,5 @@ class ClothSimulator:
                 p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
                 p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
                 bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
-                frames, status, contacts, builds)
+                min(b, numba.get_num_threads()), self.lanes, frames, status, contacts, builds)
         return SimResult(x, v, frames, status, contacts, builds)
