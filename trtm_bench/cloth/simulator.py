@@ -91,12 +91,13 @@ class ClothSimulator:
         strain_limit: an edge stretched or compressed by more than this fraction marks the cloth
             as exploded.
         lanes: how many cloths one thread of the compiled kernel advances together (SIMD over
-            cloths); results do not depend on it.
+            cloths); results do not depend on it. 8 (one 512-bit vector of doubles) measured as fast
+            as 16 on drag and drop and faster on fold here (`trtm-bench bench generate`).
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
                  step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.0005,
-                 settle_window: int = 24, strain_limit: float = 0.5, lanes: int = 16) -> None:
+                 settle_window: int = 24, strain_limit: float = 0.5, lanes: int = 8) -> None:
         self.template = template
         self.params = params or ClothParams()
         self.step = step or StepParams()
