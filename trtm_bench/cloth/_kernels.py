@@ -64,6 +64,19 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @njit(inline="always", error_model="numpy")
+def _offset_from_triangle(x, i, ia, ib, ic):
+    """Barycentric weights of the point q of triangle (ia, ib, ic) closest to vertex i, whether q
+    lies inside the face, and x_i - q."""
+    u, v, w, inside = _closest_on_triangle(
+        x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
+        x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
+    q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
+    q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
+    q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
+    return u, v, w, inside, x[i, 0] - q0, x[i, 1] - q1, x[i, 2] - q2
+
+
+@njit(inline="always", error_model="numpy")
 def _cell_key(ix, iy, iz, mask):
     h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)
     return h & mask
@@ -96,13 +109,7 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, 
                 far = 1
         if far == 0:
             continue
-        u, v, w, inside = _closest_on_triangle(
-            x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
-            x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
-        q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
-        q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
-        q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
-        e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+        u, v, w, inside, e0, e1, e2 = _offset_from_triangle(x, i, ia, ib, ic)
         d2 = e0 * e0 + e1 * e1 + e2 * e2
         if d2 > radius_vt * radius_vt:
             continue
@@ -224,13 +231,7 @@ def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_di
         off = side * ((x[i, 0] - x[ia, 0]) * m0 + (x[i, 1] - x[ia, 1]) * m1 + (x[i, 2] - x[ia, 2]) * m2)
         if off >= (thickness + 1e-9) * math.sqrt(m0 * m0 + m1 * m1 + m2 * m2):
             continue
-        u, v, w, inside = _closest_on_triangle(
-            x[i, 0], x[i, 1], x[i, 2], x[ia, 0], x[ia, 1], x[ia, 2],
-            x[ib, 0], x[ib, 1], x[ib, 2], x[ic, 0], x[ic, 1], x[ic, 2])
-        q0 = u * x[ia, 0] + v * x[ib, 0] + w * x[ic, 0]
-        q1 = u * x[ia, 1] + v * x[ib, 1] + w * x[ic, 1]
-        q2 = u * x[ia, 2] + v * x[ib, 2] + w * x[ic, 2]
-        e0 = x[i, 0] - q0; e1 = x[i, 1] - q1; e2 = x[i, 2] - q2
+        u, v, w, inside, e0, e1, e2 = _offset_from_triangle(x, i, ia, ib, ic)
         if inside == 1:
             # Face region: keep the vertex on the side it was on, one thickness away from the plane.
             n0, n1, n2 = _normal_of(x[ia, 0], x[ia, 1], x[ia, 2], x[ib, 0], x[ib, 1], x[ib, 2],
@@ -276,6 +277,19 @@ def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_di
 
 
 @njit(inline="always", error_model="numpy")
+def _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2):
+    # Lane l: move i along +d and j along -d, each by its inverse mass times s.
+    wi = inv_w[i, l] * s
+    wj = inv_w[j, l] * s
+    x[i, 0, l] += wi * dx0
+    x[i, 1, l] += wi * dx1
+    x[i, 2, l] += wi * dx2
+    x[j, 0, l] -= wj * dx0
+    x[j, 1, l] -= wj * dx1
+    x[j, 2, l] -= wj * dx2
+
+
+@njit(inline="always", error_model="numpy")
 def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
     for l in range(n_l):
         dx0 = x[i, 0, l] - x[j, 0, l]
@@ -288,14 +302,7 @@ def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
         s = lam / (1.0 if skip else length)
         if skip:
             s = 0.0
-        wi = inv_w[i, l] * s
-        wj = inv_w[j, l] * s
-        x[i, 0, l] += wi * dx0
-        x[i, 1, l] += wi * dx1
-        x[i, 2, l] += wi * dx2
-        x[j, 0, l] -= wj * dx0
-        x[j, 1, l] -= wj * dx1
-        x[j, 2, l] -= wj * dx2
+        _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
 
 
 @njit(inline="always", error_model="numpy")
@@ -330,14 +337,7 @@ def _min_distance_lanes(x, inv_w, i, j, dmin, n_l):
         s = (dmin - length) / (1.0 if skip else wsum * length)
         if skip:
             s = 0.0
-        wi = inv_w[i, l] * s
-        wj = inv_w[j, l] * s
-        x[i, 0, l] += wi * dx0
-        x[i, 1, l] += wi * dx1
-        x[i, 2, l] += wi * dx2
-        x[j, 0, l] -= wj * dx0
-        x[j, 1, l] -= wj * dx1
-        x[j, 2, l] -= wj * dx2
+        _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
 
 
 @njit(error_model="numpy")
