@@ -58,6 +58,19 @@ def test_resume_skips_verified_and_redoes_damaged_shards(tmp_path):
     read_shard(tmp_path / shard_name(2))
 
 
+def test_shards_made_by_other_code_are_remade(tmp_path, monkeypatch):
+    import trtm_bench.data.generate as gen
+
+    first = _small(tmp_path)
+    before = {s: (tmp_path / shard_name(s)).stat().st_mtime_ns for s in range(3)}
+    assert len(first["code_sha256"]) == 64 and _small(tmp_path)["config_sha256"] == first["config_sha256"]
+    assert all((tmp_path / shard_name(s)).stat().st_mtime_ns == before[s] for s in range(3))
+    monkeypatch.setattr(gen, "generator_code_sha256", lambda: "0" * 64)
+    other = _small(tmp_path)
+    assert other["code_sha256"] == "0" * 64 and other["config_sha256"] != first["config_sha256"]
+    assert all((tmp_path / shard_name(s)).stat().st_mtime_ns != before[s] for s in range(3))
+
+
 def test_bad_shards_are_named(tmp_path):
     _small(tmp_path, count=2)
     side = tmp_path / "shard-00000.json"

@@ -27,6 +27,21 @@ from trtm_bench.render.visibility import visibility
 
 log = logging.getLogger(__name__)
 
+# The code a shard's content comes from: the simulator, the renderer and the writer.
+GENERATOR_CODE = ("cloth", "render", "data/generate.py", "data/shards.py", "data/schema.py")
+
+
+def generator_code_sha256() -> str:
+    """sha256 over the source of `GENERATOR_CODE` (paths and contents, in order): shards made by
+    other code are remade, so a dataset never mixes what two versions of the simulator made."""
+    root = Path(trtm_bench.__file__).parent
+    h = hashlib.sha256()
+    for entry in GENERATOR_CODE:
+        path = root / entry
+        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
 
 def sample_seed(base_seed: int, tier: str, index: int) -> int:
     """The seed of sample `index` of `tier`: independent of shard size, batch and job layout."""
@@ -149,7 +164,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     step = step or StepParams()
     meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
             "count": int(count), "seed": int(seed), "shard_size": int(shard_size), "image_size": int(image_size),
-            "cloth_params": params.to_dict(), "step_params": asdict(step),
+            "cloth_params": params.to_dict(), "step_params": asdict(step), "code_sha256": generator_code_sha256(),
             "units": {"vertices": "m", "frame": "world, z up, table at cloth_params.table_height"}}
     if not 0.0 <= slip < 1.0:
         raise ValueError(f"slip: expected 0 <= slip < 1, got {slip!r}")
@@ -160,9 +175,9 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     if calibration is not None and not calibration.identity:
         meta["sensor_calibration"] = asdict(calibration)
         extended.append("sensor_calibration")
-    # Shards made under other settings are stale; the sample count only moves the last shard.
-    config = {k: meta[k] for k in ("version", "tier", "template", "seed", "shard_size", "image_size", "cloth_params",
-                                   "step_params", *extended)}
+    # Shards made under other settings or by other code are stale; the sample count only moves the last shard.
+    config = {k: meta[k] for k in ("version", "code_sha256", "tier", "template", "seed", "shard_size", "image_size",
+                                   "cloth_params", "step_params", *extended)}
     config_sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     n_shards = (count + shard_size - 1) // shard_size
     for stale in sorted(out.glob("shard-*.npz")):
