@@ -20,7 +20,7 @@ import logging
 import shutil
 from pathlib import Path
 
-from trtm_bench.io import atomic_write_json
+from trtm_bench.io import atomic_write_json, hash_files
 from trtm_bench.manip.cli import main as trial_main
 from trtm_bench.manip.cli import stage_params
 
@@ -32,14 +32,7 @@ CODE = ("stages/trials.py", "trtm_bench/manip", "trtm_bench/cloth", "trtm_bench/
 
 def fingerprint(params: dict, inputs: list[Path]) -> str:
     """sha256 over the code (`CODE`), the input files that exist and the params without the counts."""
-    h = hashlib.sha256()
-    files = []
-    for entry in CODE:
-        path = Path(entry)
-        files += [path] if path.is_file() else sorted(path.rglob("*.py"))
-    for f in files + [f for f in inputs if f.is_file()]:
-        h.update(f.as_posix().encode())
-        h.update(hashlib.sha256(f.read_bytes()).digest())
+    h = hash_files(hashlib.sha256(), [Path(e) for e in CODE] + [f for f in inputs if f.is_file()])
     kept = {k: v for k, v in params.items() if k not in ("count", "counts")}
     h.update(json.dumps(kept, sort_keys=True, default=str).encode())
     return h.hexdigest()

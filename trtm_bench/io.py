@@ -1,12 +1,24 @@
-"""Atomic file writes: a temp file in the same folder, then a rename."""
+"""File helpers: atomic writes (a temp file in the same folder, then a rename), safe torch loads and
+source fingerprints."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
 from pathlib import Path
 from typing import Any
+
+
+def hash_files(h: "hashlib._Hash", entries: list[Path], root: Path | None = None) -> "hashlib._Hash":
+    """Feed `h` each file's path (relative to `root` if given, posix) and the sha256 of its bytes;
+    a folder stands for its `*.py` files, sorted. Returns `h`."""
+    for entry in entries:
+        for f in sorted(entry.rglob("*.py")) if entry.is_dir() else [entry]:
+            h.update((f.relative_to(root) if root is not None else f).as_posix().encode())
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

@@ -623,7 +623,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     cand_t = np.empty((n_l, max_cand), dtype=np.int64)
     cand_side = np.empty((n_l, max_cand))
     cand_dist = np.empty((n_l, max_cand))
-    # Scratch of a candidate rebuild and of contact resolution, shared by the lanes (one at a time).
+    # Scratch of a candidate rebuild (one lane's cloth, contiguous), shared by the lanes.
     xs = np.zeros((n_v, 3))
     vs = np.zeros((n_v, 3))
     stamp = np.empty(faces.shape[0], dtype=np.int64)

@@ -20,6 +20,7 @@ from trtm_bench.cloth.templates import get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.data import schema
 from trtm_bench.data.shards import shard_name, verify_shard, write_manifest, write_shard
+from trtm_bench.io import hash_files
 from trtm_bench.render.depth import depth_image, render_heights, silhouette
 from trtm_bench.render.registration import register
 from trtm_bench.render.sensor import Calibration, pixel_xy
@@ -35,12 +36,7 @@ def generator_code_sha256() -> str:
     """sha256 over the source of `GENERATOR_CODE` (paths and contents, in order): shards made by
     other code are remade, so a dataset never mixes what two versions of the simulator made."""
     root = Path(trtm_bench.__file__).parent
-    h = hashlib.sha256()
-    for entry in GENERATOR_CODE:
-        path = root / entry
-        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()
+    return hash_files(hashlib.sha256(), [root / e for e in GENERATOR_CODE], root).hexdigest()
 
 
 def sample_seed(base_seed: int, tier: str, index: int) -> int:
