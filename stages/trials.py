@@ -97,6 +97,8 @@ def main() -> None:
             log.warning("no reconstruction checkpoint %s: Simu-RE skipped", checkpoint)
         if target in rollout["targets"]:
             ro = ["--policy", "rollout", "--candidates", str(rollout["candidates"]), "--querying", args.querying]
+            for v in rollout.get("variants") or []:  # flings tried through each pair beside the trials' own
+                ro += ["--variant", ",".join(f"{k}={v[k]}" for k in v)]
             run(base + ro + ["--out", str(out / "dual_arm" / target / "gt-rollout")])
             if checkpoint and checkpoint.exists():
                 run(base + ro + ["--mesh", "re", "--checkpoint", str(checkpoint),

@@ -197,6 +197,92 @@ def test_rollout_policy_takes_the_best_simulated_candidate(querying, template):
         RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=0)
 
 
+def test_rollout_policy_tries_fling_variants_and_the_trials_carry_out_the_chosen_one(querying, template):
+    from dataclasses import replace
+
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.manip.observe import GroundTruthSource
+    from trtm_bench.manip.policies import QueryingPolicy, RolloutQueryingPolicy
+    from trtm_bench.manip.querying import MANIP_FLING, action_simulator, flip_programmes
+    from trtm_bench.manip.trials import TrialSpec, act
+
+    sim = ClothSimulator(template)
+    lists = load_querying(querying, template)
+    x = simulate_tier(sim, "drag", [7_000_000]).vertices
+    view = GroundTruthSource(template, noise=None)(x, np.random.default_rng(0))
+    variant = {"forward": 0.10}
+    policy = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=2, variants=[variant])
+    choice = policy.choose(view, np.random.default_rng(0))[0]
+    # each of the 2 pairs flipped with the trials' fling and with the variant, on its own
+    ours = QueryingPolicy(lists, "triangle", template)
+    pos = G.group_positions(x, ours.members)[0]
+    counts = G.group_visible_counts(view.visible, ours.members)[0]
+    cands = query_candidates(ours.levels, counts >= G.MIN_VISIBLE, counts, pos, k=2)
+    picks = np.stack([[pos[i, :2], pos[j, :2]] for (i, j), _ in cands for _ in range(2)])
+    flings = [MANIP_FLING, replace(MANIP_FLING, **variant)] * 2
+    start = np.repeat(x, 4, axis=0)
+    end = action_simulator(sim).run(start, flip_programmes(start, template, picks, flings)).vertices
+    scores = silhouette_similarity(end, template, "triangle")
+    best = int(np.argmax(scores))
+    assert best % 2 == 1  # on this cloth a variant flip beats every flip of the trials' own fling
+    assert choice.info["variant"] == 1 and choice.info["fling"] == variant
+    assert choice.info["rank"] == best // 2 and choice.info["n_candidates"] == 2
+    assert choice.info["predicted"] == pytest.approx(float(scores.max()), abs=1e-6)
+    # the trials carry out the chosen fling, not their own
+    spec = TrialSpec(kind="dual-arm", policy="rollout", target="triangle", mesh="gt", tiers=["drag"], count=1)
+    done = act(spec, sim, x, [choice], MANIP_FLING, None)
+    assert float(silhouette_similarity(done.result.vertices, template, "triangle")[0]) == pytest.approx(
+        float(scores.max()), abs=1e-6)
+    with pytest.raises(ValueError, match="unknown FlingRanges fields"):
+        RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, variants=[{"swing": 1.0}])
+    with pytest.raises(ValueError, match="finite number"):
+        RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, variants=[{"forward": "far"}])
+
+
+def test_rollout_policy_with_the_robot_chooses_what_the_robot_carries_out_cleanly(querying, template):
+    from dataclasses import replace
+
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.manip.execution import RobotExecutor
+    from trtm_bench.manip.observe import GroundTruthSource
+    from trtm_bench.manip.policies import (
+        QueryingPolicy,
+        RolloutQueryingPolicy,
+        robot_clean,
+    )
+    from trtm_bench.manip.querying import MANIP_FLING, action_simulator, flip_programmes
+
+    sim = ClothSimulator(template)
+    lists = load_querying(querying, template)
+    x = simulate_tier(sim, "drag", [7_000_004]).vertices
+    view = GroundTruthSource(template, noise=None)(x, np.random.default_rng(0))
+    variant = {"stretch": 1.0}  # the arms at full stretch: on this cloth the robot's IK switches branch
+    seed = 7_000_004 * 16 + 1
+    with RobotExecutor() as executor:
+        policy = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=2,
+                                       variants=[variant], executor=executor)
+        policy.ik_seeds = [seed]
+        choice = policy.choose(view, np.random.default_rng(0))[0]
+        # the 2 pairs x 2 flings through the robot, on their own
+        ours = QueryingPolicy(lists, "triangle", template)
+        pos = G.group_positions(x, ours.members)[0]
+        counts = G.group_visible_counts(view.visible, ours.members)[0]
+        cands = query_candidates(ours.levels, counts >= G.MIN_VISIBLE, counts, pos, k=2)
+        picks = executor.order(np.stack([[pos[i, :2], pos[j, :2]] for (i, j), _ in cands for _ in range(2)]))[0]
+        start = np.repeat(x, 4, axis=0)
+        traj, reports = executor.execute(flip_programmes(start, template, picks, [MANIP_FLING, replace(
+            MANIP_FLING, **variant)] * 2), [seed] * 4)
+    scores = silhouette_similarity(action_simulator(sim).run(start, traj).vertices, template, "triangle")
+    clean = np.array([robot_clean(r.metrics()) for r in reports])
+    assert not clean[np.argmax(scores)] and clean.any()  # the best flip is not one the robot does cleanly
+    best = int(np.flatnonzero(clean)[np.argmax(scores[clean])])
+    assert (choice.info["rank"], choice.info["variant"]) == divmod(best, 2)
+    assert choice.info["robot_clean_candidates"] == int(clean.sum())
+    assert choice.info["predicted"] == pytest.approx(float(scores[best]), abs=1e-6)
+
+
 def test_querying_file_errors_name_the_file(tmp_path, template):
     bad = tmp_path / "q.json"
     bad.write_text("{not json")
@@ -279,21 +365,32 @@ def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
     assert read_mcap(out / "episodes" / "drag" / "00000.mcap").message_counts["/meshes/reconstructed"] == 2
 
 
-def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying):
+def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
     out = tmp_path / "rollout"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-                 "--count", "2", "--tiers", "drag", "--querying", str(querying), "--out", str(out)]) == 0
+                 "--variant", "forward=0.10", "--count", "2", "--tiers", "drag", "--querying", str(querying),
+                 "--out", str(out)]) == 0
     rows = _check_run(out, 1, True)
     for r in rows:
-        assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0
+        assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0 and r["variant_1"] in ("0", "1")
         # the chosen candidate was carried out by the robot as the trial carries it out: its
         # rollout predicted the trial's outcome exactly
         assert float(r["predicted_1"]) == pytest.approx(float(r["similarity_1"]), abs=2e-6)
         assert r["picks_swapped_1"] == "False"  # the policy ordered its picks for the robot itself
-    assert json.loads((out / "spec.json").read_text())["candidates"] == 2
+    spec = json.loads((out / "spec.json").read_text())
+    assert spec["candidates"] == 2 and spec["variants"] == [{"forward": 0.10}]
     with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it
         main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
+              "--variant", "forward=0.10", "--count", "2", "--tiers", "drag", "--querying", str(querying),
+              "--out", str(out)])
+    with pytest.raises(ValueError, match="another spec"):  # nor other flings
+        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
               "--count", "2", "--tiers", "drag", "--querying", str(querying), "--out", str(out)])
+    for bad, why in (("forward", "FIELD=VALUE"), ("reach=0.1", "unknown FlingRanges")):
+        with pytest.raises(SystemExit):
+            main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--variant", bad,
+                  "--querying", str(querying), "--out", str(out)])
+        assert why in capsys.readouterr().err
 
 
 def test_value_net_and_random_dual_arm(tmp_path):

@@ -82,12 +82,35 @@ def make_source(mesh: str, template, checkpoint: str | None, noise: str | None, 
                                                 test_rotations=test_rotations, noise=noise)
 
 
+def _fling_variant(text: str) -> dict[str, float]:
+    """`forward=0.10,stretch=1.0` -> FlingRanges overrides (checked against its fields)."""
+    from trtm_bench.manip.querying import fling_ranges
+
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--variant {text!r}: expected FIELD=VALUE[,FIELD=VALUE], "
+                                             f"got {item!r}") from None
+    try:
+        fling_ranges(out)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--variant {text!r}: {exc}") from None
+    return out
+
+
 def _spec(args: argparse.Namespace, kind: str, target: str):
     from trtm_bench.manip.trials import TrialSpec
 
     extra = {"checkpoint": args.checkpoint, "noise": args.noise}
     if args.policy == "rollout":
         extra["candidates"] = args.candidates
+        if args.variant:
+            extra["variants"] = args.variant
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
                      extra=extra, robot=args.robot, retime=args.retime)
@@ -156,7 +179,7 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
 
                 executor = stack.enter_context(RobotExecutor(retime=args.retime))
             policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
-                                           candidates=args.candidates, executor=executor)
+                                           candidates=args.candidates, executor=executor, variants=args.variant)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
     else:
@@ -245,6 +268,9 @@ def register(sub) -> None:
                     help="rollout: the list's first --candidates pairs flipped in the simulator from the mesh in "
                          "hand, the best outcome taken (an extension of ours)")
     da.add_argument("--candidates", type=int, default=8, help="pairs tried per cloth by --policy rollout")
+    da.add_argument("--variant", type=_fling_variant, action="append", default=[],
+                    help="--policy rollout: also try each pair with this fling, FIELD=VALUE[,FIELD=VALUE] "
+                         "overrides of --fling (e.g. forward=0.10); repeatable")
     da.add_argument("--querying", default=DEFAULT_QUERYING)
     da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
     da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')

@@ -15,17 +15,18 @@ Single-arm (drag, Sec. V-C): a policy returns one pick and one place point per c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
-from trtm_bench.manip.observe import View
 from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_masks
+from trtm_bench.manip.observe import View
 from trtm_bench.manip.querying import (
     MIN_PICK_SEPARATION_M,
     action_simulator,
+    fling_ranges,
     flip_programmes,
     pick_separated,
     query_candidates,
@@ -84,6 +85,13 @@ class QueryingPolicy:
         return out
 
 
+def robot_clean(metrics: dict[str, Any]) -> bool:
+    """Whether the robot carried a programme out cleanly (`ExecutionReport.metrics`): every frame
+    reached, within joint limits and smooth, no grasp missed, no collision checked."""
+    return bool(metrics["robot_reached"] and metrics["robot_ok"] and not metrics["robot_missed_grasps"]
+                and metrics.get("robot_collision_free", True))
+
+
 class RolloutQueryingPolicy:
     """Ours re-scored on the mesh in hand (dual-arm, an extension of the paper's rule): the first
     `candidates` pairs of the querying list that `QueryingPolicy` would consider (visible, far enough
@@ -102,6 +110,9 @@ class RolloutQueryingPolicy:
         sim: the simulator of the rollouts (the trials' cloth; `querying.action_simulator` applied).
         fling: the flip the trials carry out.
         candidates: how many pairs of the list are tried per cloth.
+        variants: flings tried through each candidate pair, as overrides of `fling` (FlingRanges
+            fields, e.g. `{"forward": 0.10}`); `fling` itself is always tried first. The chosen
+            variant's overrides are in the choice's `info["fling"]`, which the trials carry out.
         executor: a `manip.execution.RobotExecutor` (its own, beside the trials'): each candidate's
             picks are ordered as the trials with the robot order them and its programme is carried
             out by the robot (retimed as the executor retimes) before the cloth is simulated; None:
@@ -109,16 +120,20 @@ class RolloutQueryingPolicy:
 
     `ik_seeds` (set by the trials before each `choose`, one per cloth): the IK seed the trial will
     carry the chosen programme out with; every candidate of a cloth is solved with it (None: the
-    candidate's index).
+    candidate's index). With the robot, only candidates it carries out cleanly (`robot_clean`) are
+    chosen from, unless none is clean.
     """
 
     name = "rollout"
     pick_order_free = False  # the picks are simulated in the order they are given
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
-                 candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None) -> None:
+                 candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None,
+                 variants: Sequence[dict[str, float]] = ()) -> None:
         if int(candidates) < 1:
             raise ValueError(f"rollout policy: candidates must be >= 1, got {candidates!r}")
+        self.variants = [{}] + [dict(v) for v in variants if v]
+        self.flings = [fling_ranges(v, fling) for v in self.variants]
         self.query = QueryingPolicy(lists, target, template, min_separation)
         self.template, self.target = template, target
         self.sim = action_simulator(sim)
@@ -133,33 +148,44 @@ class RolloutQueryingPolicy:
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
         pos, vis, counts = _groups(view, self.query.members)
-        owner, pairs, levels, picks = [], [], [], []
+        owner, pairs, levels, picks, variant = [], [], [], [], []
         for b in range(len(pos)):
             for pair, level in query_candidates(self.query.levels, vis[b], counts[b], pos[b],
                                                 self.query.min_separation, self.candidates):
-                owner.append(b); pairs.append(pair); levels.append(level)
-                picks.append(np.stack([pos[b, pair[0], :2], pos[b, pair[1], :2]]))
+                for v in range(len(self.variants)):
+                    owner.append(b); pairs.append(pair); levels.append(level); variant.append(v)
+                    picks.append(np.stack([pos[b, pair[0], :2], pos[b, pair[1], :2]]))
         owner_a, picks_a = np.array(owner), np.stack(picks)
         swapped = np.zeros(len(owner), dtype=bool)
         if self.executor is not None:
             picks_a, swapped = self.executor.order(picks_a)
         start = np.asarray(view.vertices, dtype=np.float64)[owner_a]
-        traj = flip_programmes(start, self.template, picks_a, self.fling)
+        traj = flip_programmes(start, self.template, picks_a, [self.flings[v] for v in variant])
+        clean = np.ones(len(owner), dtype=bool)
         if self.executor is not None:
             seeds = list(range(len(owner))) if self.ik_seeds is None else [int(self.ik_seeds[b]) for b in owner]
-            traj = self.executor.execute(traj, seeds)[0]
+            traj, reports = self.executor.execute(traj, seeds)
+            clean = np.array([robot_clean(r.metrics()) for r in reports], dtype=bool)
         result = self.sim.run(start, traj)
         sound = result.ok & np.isfinite(result.vertices).all(axis=(1, 2))
         scores = np.where(sound, self._score(np.where(sound[:, None, None], result.vertices, start)), -np.inf)
         out = []
         for b in range(len(pos)):
             rows = np.flatnonzero(owner_a == b)
+            if clean[rows].any():  # what the robot carries out cleanly first, whatever the cloth does
+                rows = rows[clean[rows]]
             k = int(rows[np.argmax(scores[rows])])
+            rows = np.flatnonzero(owner_a == b)
             pair = tuple(reversed(pairs[k])) if swapped[k] else pairs[k]
-            out.append(Choice(picks_a[k].copy(), pair, pos[b], vis[b],
-                              {"level": levels[k], "n_visible_groups": int(vis[b].sum()),
-                               "rank": int(k - rows[0]), "n_candidates": len(rows),
-                               "predicted": float(scores[k]) if np.isfinite(scores[k]) else None}))
+            info = {"level": levels[k], "n_visible_groups": int(vis[b].sum()),
+                    "rank": int(k - rows[0]) // len(self.variants), "n_candidates": len(rows) // len(self.variants),
+                    "predicted": float(scores[k]) if np.isfinite(scores[k]) else None}
+            if len(self.variants) > 1:
+                info["variant"] = variant[k]
+                info["fling"] = self.variants[variant[k]]
+            if self.executor is not None:
+                info["robot_clean_candidates"] = int(clean[rows].sum())
+            out.append(Choice(picks_a[k].copy(), pair, pos[b], vis[b], info))
         return out
 
 

@@ -27,7 +27,7 @@ import json
 from dataclasses import asdict
 from itertools import combinations
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -69,23 +69,33 @@ class QueryingError(ValueError):
     """A querying-list file is unreadable or not what was expected."""
 
 
-def fling_ranges(values: dict[str, Any] | None = None) -> actions.FlingRanges:
-    """`FlingRanges` from a dict of overrides of `MANIP_FLING` (unknown keys raise)."""
-    base = asdict(MANIP_FLING)
-    unknown = sorted(set(values or {}) - set(base))
+def fling_ranges(values: dict[str, Any] | None = None, base: actions.FlingRanges = MANIP_FLING) -> actions.FlingRanges:
+    """`FlingRanges` from a dict of overrides of `base` (`MANIP_FLING` by default; unknown keys and
+    non-numbers raise)."""
+    fields = asdict(base)
+    if values is not None and not isinstance(values, dict):
+        raise ValueError(f"fling: expected a mapping of FlingRanges fields, got {values!r}")
+    unknown = sorted(set(values or {}) - set(fields))
     if unknown:
-        raise ValueError(f"fling: unknown FlingRanges fields {unknown}; expected some of {sorted(base)}")
-    base.update(values or {})
-    return actions.FlingRanges(**base)
+        raise ValueError(f"fling: unknown FlingRanges fields {unknown}; expected some of {sorted(fields)}")
+    for k, v in (values or {}).items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ValueError(f"fling: field {k} expected a finite number, got {v!r}")
+    fields.update(values or {})
+    return actions.FlingRanges(**fields)
 
 
 def flip_programmes(vertices: np.ndarray, template: ClothTemplate, picks: np.ndarray,
-                    ranges: actions.FlingRanges) -> GripperTrajectory:
-    """Stacked fling programmes of a batch: cloth b flipped through `picks[b, 0]` and `picks[b, 1]` (xy).
+                    ranges: actions.FlingRanges | Sequence[actions.FlingRanges]) -> GripperTrajectory:
+    """Stacked fling programmes of a batch: cloth b flipped through `picks[b, 0]` and `picks[b, 1]` (xy),
+    with `ranges` (one fling for all, or one per cloth).
 
     Shapes: vertices `[B, V, 3]`, picks `[B, 2, 2]` (m) -> trajectory of batch B.
     """
-    return GripperTrajectory.stack([actions.fling(vertices[b], template, picks[b, 0], picks[b, 1], ranges)[0]
+    per = [ranges] * len(vertices) if isinstance(ranges, actions.FlingRanges) else list(ranges)
+    if len(per) != len(vertices):
+        raise ValueError(f"flip_programmes: {len(per)} flings for {len(vertices)} cloths")
+    return GripperTrajectory.stack([actions.fling(vertices[b], template, picks[b, 0], picks[b, 1], per[b])[0]
                                     for b in range(len(vertices))])
 
 

@@ -48,7 +48,7 @@ from trtm_bench.manip.metrics import (
     target_masks,
 )
 from trtm_bench.manip.observe import View
-from trtm_bench.manip.querying import action_simulator, flip_programmes
+from trtm_bench.manip.querying import action_simulator, fling_ranges, flip_programmes
 
 log = logging.getLogger(__name__)
 
@@ -206,8 +206,8 @@ class _Logger:
 def _programmes(spec: TrialSpec, vertices: np.ndarray, template: ClothTemplate, choices: list,
                 fling: actions.FlingRanges, drag: actions.PickPlaceRanges) -> GripperTrajectory:
     picks = np.stack([c.picks for c in choices])
-    if spec.kind == "dual-arm":
-        return flip_programmes(vertices, template, picks, fling)
+    if spec.kind == "dual-arm":  # a choice may name its own fling (the rollout policy's variants)
+        return flip_programmes(vertices, template, picks, [fling_ranges(c.info.get("fling"), fling) for c in choices])
     return GripperTrajectory.stack([actions.pick_place(vertices[b], template, picks[b, 0], picks[b, 1], drag)[0]
                                     for b in range(len(vertices))])
 
@@ -313,7 +313,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     continue
                 rows[b][f"pair_{step}"] = "-".join(map(str, choices[b].pair)) if choices[b].pair else ""
                 rows[b][f"picks_{step}"] = " ".join(f"{v:.4f}" for v in np.ravel(choices[b].picks))
-                for key in ("level", "rank", "predicted"):
+                for key in ("level", "rank", "predicted", "variant", "robot_clean_candidates"):
                     if key in choices[b].info:
                         rows[b][f"{key}_{step}"] = choices[b].info[key]
                 report = done.reports[b] if done.reports is not None else None
@@ -367,6 +367,7 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
         mine.pop("retime")  # the programme's own clock either way
     if "candidates" in spec.extra:
         mine["candidates"] = spec.extra["candidates"]  # the rollout policy's pairs per cloth
+        mine["variants"] = spec.extra.get("variants", [])  # and the flings it tries through each
     if path.exists():
         try:
             theirs = json.loads(path.read_text())
@@ -374,6 +375,8 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
             raise ValueError(f"{path}: unreadable ({exc})") from exc
         theirs = {k: v for k, v in theirs.items() if k in mine}
         theirs.setdefault("robot", False)  # folders from before the robot ran without it
+        if "candidates" in theirs:
+            theirs.setdefault("variants", [])  # and rollouts from before the variants tried none
         if theirs != json.loads(json.dumps(mine)):
             raise ValueError(f"{path}: {out} holds trials of another spec {theirs}; expected {mine} "
                              "(use another --out or delete the folder)")
