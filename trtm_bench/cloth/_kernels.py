@@ -218,18 +218,20 @@ def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_di
     """One Gauss-Seidel pass over the vertex-triangle candidates of one cloth that may touch
     (nearer than `reach` when listed): push each penetrating vertex one thickness off the triangle,
     with Coulomb friction on their relative tangential motion over the substep."""
+    skin2 = (thickness + 1e-9) * (thickness + 1e-9)
     for c in range(n_cand):
         if cand_dist[c] > reach:
             continue
         i = cand_v[c]; t = cand_t[c]; side = cand_side[c]
         ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
         # A vertex one thickness or more off the triangle's plane, on its own side, is at least that
-        # far from the triangle: nothing to resolve (a nm of slack covers the rounding).
+        # far from the triangle: nothing to resolve (a nm of slack covers the rounding). Compared
+        # squared: off >= T |m| with T > 0 is off >= 0 and off^2 >= T^2 |m|^2.
         e10 = x[ib, 0] - x[ia, 0]; e11 = x[ib, 1] - x[ia, 1]; e12 = x[ib, 2] - x[ia, 2]
         e20 = x[ic, 0] - x[ia, 0]; e21 = x[ic, 1] - x[ia, 1]; e22 = x[ic, 2] - x[ia, 2]
         m0 = e11 * e22 - e12 * e21; m1 = e12 * e20 - e10 * e22; m2 = e10 * e21 - e11 * e20
         off = side * ((x[i, 0] - x[ia, 0]) * m0 + (x[i, 1] - x[ia, 1]) * m1 + (x[i, 2] - x[ia, 2]) * m2)
-        if off >= (thickness + 1e-9) * math.sqrt(m0 * m0 + m1 * m1 + m2 * m2):
+        if off >= 0.0 and off * off >= skin2 * (m0 * m0 + m1 * m1 + m2 * m2):
             continue
         u, v, w, inside, e0, e1, e2 = _offset_from_triangle(x, i, ia, ib, ic)
         if inside == 1:
