@@ -240,6 +240,35 @@ def test_rollout_policy_tries_fling_variants_and_the_trials_carry_out_the_chosen
         RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, variants=[{"forward": "far"}])
 
 
+def test_rollout_policy_tries_the_top_pairs_at_the_visible_part_of_partly_hidden_groups(querying, template):
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.manip.observe import GroundTruthSource
+    from trtm_bench.manip.policies import RolloutQueryingPolicy
+    from trtm_bench.manip.querying import MANIP_FLING
+
+    sim = ClothSimulator(template)
+    lists = load_querying(querying, template)
+    x = simulate_tier(sim, "drag", [7_000_018]).vertices  # a drag that hides part of the diagonal's groups
+    view = GroundTruthSource(template, noise=None)(x, np.random.default_rng(0))
+    plain = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=2)
+    wider = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=2, partial_levels=1)
+    a = plain.choose(view, np.random.default_rng(0))[0]
+    b = wider.choose(view, np.random.default_rng(0))[0]
+    members = G.group_members(template)
+    counts = G.group_visible_counts(view.visible, members)[0]
+    assert a.info["level"] > 0 and "partial" not in a.info  # no level-0 pair has both groups visible
+    assert b.info["partial"] and b.info["level"] == 0 and b.pair in [tuple(p) for p in lists["targets"]["triangle"]["levels"][0]]
+    assert b.info["n_candidates"] > a.info["n_candidates"] and b.info["predicted"] > a.info["predicted"] + 0.05
+    assert min(counts[g] for g in b.pair) < G.MIN_VISIBLE
+    for g, pick in zip(b.pair, b.picks):  # each pick is the xy of a visible vertex of its group
+        shown = members[g][view.visible[0][members[g]]]
+        assert np.min(np.linalg.norm(x[0, shown, :2] - pick, axis=1)) == 0.0
+    assert np.linalg.norm(b.picks[0] - b.picks[1]) >= wider.query.min_separation
+    with pytest.raises(ValueError, match="partial_levels"):
+        RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, partial_levels=-1)
+
+
 def test_rollout_policy_with_the_robot_chooses_what_the_robot_carries_out_cleanly(querying, template):
     from dataclasses import replace
 
@@ -368,8 +397,8 @@ def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
 def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
     out = tmp_path / "rollout"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-                 "--variant", "forward=0.10", "--count", "2", "--tiers", "drag", "--querying", str(querying),
-                 "--out", str(out)]) == 0
+                 "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
+                 "--querying", str(querying), "--out", str(out)]) == 0
     rows = _check_run(out, 1, True)
     for r in rows:
         assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0 and r["variant_1"] in ("0", "1")
@@ -378,14 +407,15 @@ def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
         assert float(r["predicted_1"]) == pytest.approx(float(r["similarity_1"]), abs=2e-6)
         assert r["picks_swapped_1"] == "False"  # the policy ordered its picks for the robot itself
     spec = json.loads((out / "spec.json").read_text())
-    assert spec["candidates"] == 2 and spec["variants"] == [{"forward": 0.10}]
+    assert spec["candidates"] == 2 and spec["variants"] == [{"forward": 0.10}] and spec["partial_levels"] == 1
     with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it
         main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
-              "--variant", "forward=0.10", "--count", "2", "--tiers", "drag", "--querying", str(querying),
-              "--out", str(out)])
-    with pytest.raises(ValueError, match="another spec"):  # nor other flings
+              "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
+              "--querying", str(querying), "--out", str(out)])
+    with pytest.raises(ValueError, match="another spec"):  # nor other flings or other partly visible pairs
         main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-              "--count", "2", "--tiers", "drag", "--querying", str(querying), "--out", str(out)])
+              "--partial-levels", "1", "--count", "2", "--tiers", "drag", "--querying", str(querying),
+              "--out", str(out)])
     for bad, why in (("forward", "FIELD=VALUE"), ("reach=0.1", "unknown FlingRanges")):
         with pytest.raises(SystemExit):
             main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--variant", bad,

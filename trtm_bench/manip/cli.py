@@ -111,6 +111,8 @@ def _spec(args: argparse.Namespace, kind: str, target: str):
         extra["candidates"] = args.candidates
         if args.variant:
             extra["variants"] = args.variant
+        if args.partial_levels:
+            extra["partial_levels"] = args.partial_levels
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
                      extra=extra, robot=args.robot, retime=args.retime)
@@ -179,7 +181,8 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
 
                 executor = stack.enter_context(RobotExecutor(retime=args.retime))
             policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
-                                           candidates=args.candidates, executor=executor, variants=args.variant)
+                                           candidates=args.candidates, executor=executor, variants=args.variant,
+                                           partial_levels=args.partial_levels)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
     else:
@@ -271,6 +274,9 @@ def register(sub) -> None:
     da.add_argument("--variant", type=_fling_variant, action="append", default=[],
                     help="--policy rollout: also try each pair with this fling, FIELD=VALUE[,FIELD=VALUE] "
                          "overrides of --fling (e.g. forward=0.10); repeatable")
+    da.add_argument("--partial-levels", type=int, default=0,
+                    help="--policy rollout: also try the pairs of the list's first N levels whose groups are only "
+                         "partly visible, each pinched at a visible member (0: none)")
     da.add_argument("--querying", default=DEFAULT_QUERYING)
     da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
     da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')

@@ -110,6 +110,11 @@ class RolloutQueryingPolicy:
         sim: the simulator of the rollouts (the trials' cloth; `querying.action_simulator` applied).
         fling: the flip the trials carry out.
         candidates: how many pairs of the list are tried per cloth.
+        partial_levels: the list's first `partial_levels` levels also give candidates whose groups are
+            only partly visible (under `groups.MIN_VISIBLE` of their vertices, at least one): each
+            group is pinched at its visible member nearest the group's position (picks at least
+            `min_separation` apart); 0: none. On a crumpled cloth that hides a corner, the flip
+            through the target's best pairs may still be done at the part of the group in view.
         variants: flings tried through each candidate pair, as overrides of `fling` (FlingRanges
             fields, e.g. `{"forward": 0.10}`); `fling` itself is always tried first. The chosen
             variant's overrides are in the choice's `info["fling"]`, which the trials carry out.
@@ -129,9 +134,12 @@ class RolloutQueryingPolicy:
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
                  candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None,
-                 variants: Sequence[dict[str, float]] = ()) -> None:
+                 variants: Sequence[dict[str, float]] = (), partial_levels: int = 0) -> None:
         if int(candidates) < 1:
             raise ValueError(f"rollout policy: candidates must be >= 1, got {candidates!r}")
+        if int(partial_levels) != partial_levels or partial_levels < 0:
+            raise ValueError(f"rollout policy: partial_levels must be an integer >= 0, got {partial_levels!r}")
+        self.partial_levels = int(partial_levels)
         self.variants = [{}] + [dict(v) for v in variants if v]
         self.flings = [fling_ranges(v, fling) for v in self.variants]
         self.query = QueryingPolicy(lists, target, template, min_separation)
@@ -146,15 +154,43 @@ class RolloutQueryingPolicy:
             return cloth_coverage(vertices, self.template)
         return silhouette_similarity(vertices, self.template, self.masks)
 
+    def _partial(self, view: View, b: int, pos: np.ndarray, vis: np.ndarray, taken: set) -> list:
+        """Candidates of the first `partial_levels` levels with a partly visible group, not in `taken`:
+        `(pair, level, pick_a, pick_b, True)`, each group pinched at its visible member nearest its position."""
+        out = []
+        seen = set(taken)
+        for level in range(min(self.partial_levels, len(self.query.levels))):
+            for i, j in self.query.levels[level]:
+                key = tuple(sorted((int(i), int(j))))
+                if key in seen or (vis[i] and vis[j]):
+                    continue
+                seen.add(key)
+                pa, pb = (self._visible_pinch(view, b, g, pos[g]) for g in (i, j))
+                if pa is None or pb is None or float(np.linalg.norm(pa - pb)) < self.query.min_separation:
+                    continue
+                out.append(((int(i), int(j)), level, pa, pb, True))
+        return out
+
+    def _visible_pinch(self, view: View, b: int, g: int, position: np.ndarray) -> np.ndarray | None:
+        members = self.query.members[g]
+        shown = members[np.asarray(view.visible[b])[members]]
+        if shown.size == 0:
+            return None
+        xy = np.asarray(view.vertices[b], dtype=np.float64)[shown, :2]
+        return xy[int(np.argmin(np.linalg.norm(xy - position[None, :2], axis=1)))].copy()
+
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
         pos, vis, counts = _groups(view, self.query.members)
-        owner, pairs, levels, picks, variant = [], [], [], [], []
+        owner, pairs, levels, picks, variant, partial = [], [], [], [], [], []
         for b in range(len(pos)):
-            for pair, level in query_candidates(self.query.levels, vis[b], counts[b], pos[b],
-                                                self.query.min_separation, self.candidates):
+            found = query_candidates(self.query.levels, vis[b], counts[b], pos[b], self.query.min_separation,
+                                     self.candidates)
+            cands = [(pair, level, pos[b, pair[0], :2], pos[b, pair[1], :2], False) for pair, level in found]
+            cands += self._partial(view, b, pos[b], vis[b], {tuple(sorted(p)) for p, _ in found})
+            for pair, level, pa, pb, part in cands:
                 for v in range(len(self.variants)):
                     owner.append(b); pairs.append(pair); levels.append(level); variant.append(v)
-                    picks.append(np.stack([pos[b, pair[0], :2], pos[b, pair[1], :2]]))
+                    picks.append(np.stack([pa, pb])); partial.append(part)
         owner_a, picks_a = np.array(owner), np.stack(picks)
         swapped = np.zeros(len(owner), dtype=bool)
         if self.executor is not None:
@@ -185,6 +221,8 @@ class RolloutQueryingPolicy:
                 info["fling"] = self.variants[variant[k]]
             if self.executor is not None:
                 info["robot_clean_candidates"] = int(clean[rows].sum())
+            if self.partial_levels:
+                info["partial"] = bool(partial[k])
             out.append(Choice(picks_a[k].copy(), pair, pos[b], vis[b], info))
         return out
 
