@@ -145,7 +145,7 @@ class RolloutQueryingPolicy:
         self.query = QueryingPolicy(lists, target, template, min_separation)
         self.template, self.target = template, target
         self.sim = action_simulator(sim)
-        self.fling, self.candidates, self.executor = fling, int(candidates), executor
+        self.candidates, self.executor = int(candidates), executor
         self.ik_seeds: list[int] | None = None
         self.masks = None if target == "flat" else target_masks(template, target)
 
@@ -208,10 +208,9 @@ class RolloutQueryingPolicy:
         out = []
         for b in range(len(pos)):
             rows = np.flatnonzero(owner_a == b)
-            if clean[rows].any():  # what the robot carries out cleanly first, whatever the cloth does
-                rows = rows[clean[rows]]
-            k = int(rows[np.argmax(scores[rows])])
-            rows = np.flatnonzero(owner_a == b)
+            # what the robot carries out cleanly first, whatever the cloth does
+            eligible = rows[clean[rows]] if clean[rows].any() else rows
+            k = int(eligible[np.argmax(scores[eligible])])
             pair = tuple(reversed(pairs[k])) if swapped[k] else pairs[k]
             info = {"level": levels[k], "n_visible_groups": int(vis[b].sum()),
                     "rank": int(k - rows[0]) // len(self.variants), "n_candidates": len(rows) // len(self.variants),
