@@ -100,6 +100,7 @@ def main() -> None:
             for v in rollout.get("variants") or []:  # flings tried through each pair beside the trials' own
                 ro += ["--variant", ",".join(f"{k}={v[k]}" for k in v)]
             ro += ["--partial-levels", str(rollout.get("partial_levels", 0))]
+            ro += ["--tip-levels", str(rollout.get("tip_levels", 0))]
             run(base + ro + ["--out", str(out / "dual_arm" / target / "gt-rollout")])
             if checkpoint and checkpoint.exists():
                 run(base + ro + ["--mesh", "re", "--checkpoint", str(checkpoint),

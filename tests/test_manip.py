@@ -63,6 +63,17 @@ def test_groups_cover_the_template_as_designed(template):
     assert 220 in members[G.CENTRE]
 
 
+def test_group_tips_are_where_the_groups_meet_the_rim(template):
+    members = G.group_members(template)
+    tips = G.group_tips(template, members)
+    assert [int(tips[g]) for g in G.CORNERS] == template.corners.tolist()  # bl, br, tl, tr
+    assert int(tips[G.CENTRE]) == 220
+    rc = template.grid_coords[tips][:, 1:]  # (row, col)
+    assert [tuple(rc[g]) for g in G.EDGE_MIDPOINTS] == [(0, 10), (10, 0), (10, 20), (20, 10)]
+    assert all(int(tips[g]) in members[g] for g in range(25))
+    assert tuple(rc[1]) == (0, 5) and tuple(rc[6]) == (4, 4)  # the rim's nearest member; an inner block's outer corner
+
+
 def test_group_positions_and_visibility(template):
     members = G.group_members(template)
     pos = G.group_positions(template.vertices_rest, members)
@@ -269,6 +280,38 @@ def test_rollout_policy_tries_the_top_pairs_at_the_visible_part_of_partly_hidden
         RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, partial_levels=-1)
 
 
+def test_rollout_policy_tries_the_top_pairs_pinched_at_their_tips(querying, template):
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.tiers import simulate_tier
+    from trtm_bench.manip.observe import GroundTruthSource
+    from trtm_bench.manip.policies import RolloutQueryingPolicy
+    from trtm_bench.manip.querying import MANIP_FLING
+
+    sim = ClothSimulator(template)
+    lists = load_querying(querying, template)
+    x = simulate_tier(sim, "drag", [7_000_012]).vertices
+    view = GroundTruthSource(template, noise=None)(x, np.random.default_rng(0))
+    # the diagonal's groups are partly hidden: the partly visible pair wins without tips
+    plain = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=1, partial_levels=1)
+    tipped = RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, candidates=1, partial_levels=1,
+                                   tip_levels=1)
+    a = plain.choose(view, np.random.default_rng(0))[0]
+    b = tipped.choose(view, np.random.default_rng(0))[0]
+    assert a.info["partial"] and "tip" not in a.info
+    assert b.info["tip"] and not b.info["partial"] and b.info["level"] == 0 and set(b.pair) == set(a.pair)
+    assert b.info["n_candidates"] == a.info["n_candidates"] + len(lists["targets"]["triangle"]["levels"][0])
+    # the same pair pinched at its corners folds the diagonal better than at the visible members nearest its means
+    assert b.info["predicted"] > a.info["predicted"] + 0.05
+    members, tips = G.group_members(template), G.group_tips(template, G.group_members(template))
+    rest = template.vertices_rest[:, :2]
+    for g, pick in zip(b.pair, b.picks):  # each pick: the visible member of its group nearest the group's tip
+        shown = members[g][view.visible[0][members[g]]]
+        k = shown[np.argmin(np.linalg.norm(rest[shown] - rest[tips[g]], axis=1))]
+        assert np.array_equal(x[0, k, :2], pick)
+    with pytest.raises(ValueError, match="tip_levels"):
+        RolloutQueryingPolicy(lists, "triangle", template, sim, MANIP_FLING, tip_levels=1.5)
+
+
 def test_rollout_policy_with_the_robot_chooses_what_the_robot_carries_out_cleanly(querying, template):
     from dataclasses import replace
 
@@ -397,25 +440,33 @@ def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
 def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
     out = tmp_path / "rollout"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-                 "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
-                 "--querying", str(querying), "--out", str(out)]) == 0
+                 "--variant", "forward=0.10", "--partial-levels", "1", "--tip-levels", "1", "--count", "2",
+                 "--tiers", "drag", "--querying", str(querying), "--out", str(out)]) == 0
     rows = _check_run(out, 1, True)
     for r in rows:
-        assert r["rank_1"] in ("0", "1") and -1.0 <= float(r["predicted_1"]) <= 1.0 and r["variant_1"] in ("0", "1")
+        assert -1.0 <= float(r["predicted_1"]) <= 1.0 and r["variant_1"] in ("0", "1")
+        assert r["partial_1"] in ("True", "False") and r["tip_1"] in ("True", "False")
+        if r["partial_1"] == r["tip_1"] == "False":  # one of the list's first 2 visible pairs
+            assert r["rank_1"] in ("0", "1")
         # the chosen candidate was carried out by the robot as the trial carries it out: its
         # rollout predicted the trial's outcome exactly
         assert float(r["predicted_1"]) == pytest.approx(float(r["similarity_1"]), abs=2e-6)
         assert r["picks_swapped_1"] == "False"  # the policy ordered its picks for the robot itself
     spec = json.loads((out / "spec.json").read_text())
     assert spec["candidates"] == 2 and spec["variants"] == [{"forward": 0.10}] and spec["partial_levels"] == 1
+    assert spec["tip_levels"] == 1
     with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it
         main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
-              "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
-              "--querying", str(querying), "--out", str(out)])
+              "--variant", "forward=0.10", "--partial-levels", "1", "--tip-levels", "1", "--count", "2",
+              "--tiers", "drag", "--querying", str(querying), "--out", str(out)])
     with pytest.raises(ValueError, match="another spec"):  # nor other flings or other partly visible pairs
         main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-              "--partial-levels", "1", "--count", "2", "--tiers", "drag", "--querying", str(querying),
-              "--out", str(out)])
+              "--partial-levels", "1", "--tip-levels", "1", "--count", "2", "--tiers", "drag",
+              "--querying", str(querying), "--out", str(out)])
+    with pytest.raises(ValueError, match="another spec"):  # nor without the tips
+        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
+              "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
+              "--querying", str(querying), "--out", str(out)])
     for bad, why in (("forward", "FIELD=VALUE"), ("reach=0.1", "unknown FlingRanges")):
         with pytest.raises(SystemExit):
             main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--variant", bad,

@@ -113,6 +113,8 @@ def _spec(args: argparse.Namespace, kind: str, target: str):
             extra["variants"] = args.variant
         if args.partial_levels:
             extra["partial_levels"] = args.partial_levels
+        if args.tip_levels:
+            extra["tip_levels"] = args.tip_levels
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
                      extra=extra, robot=args.robot, retime=args.retime)
@@ -182,7 +184,7 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
                 executor = stack.enter_context(RobotExecutor(retime=args.retime))
             policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
                                            candidates=args.candidates, executor=executor, variants=args.variant,
-                                           partial_levels=args.partial_levels)
+                                           partial_levels=args.partial_levels, tip_levels=args.tip_levels)
     elif args.policy == "random":
         policy = RandomPairPolicy(template)
     else:
@@ -277,6 +279,9 @@ def register(sub) -> None:
     da.add_argument("--partial-levels", type=int, default=0,
                     help="--policy rollout: also try the pairs of the list's first N levels whose groups are only "
                          "partly visible, each pinched at a visible member (0: none)")
+    da.add_argument("--tip-levels", type=int, default=0,
+                    help="--policy rollout: also try the pairs of the list's first N levels pinched at the groups' "
+                         "tips (a corner group at its corner; 0: none)")
     da.add_argument("--querying", default=DEFAULT_QUERYING)
     da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
     da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')

@@ -4,7 +4,8 @@ The authors' layout (their released code) for the 21 x 21 template: 25 groups, 5
 vertices with stride 4, so neighbouring blocks share a row or a column and the blocks cover every
 vertex. Group index is `row * 5 + col` (row along the template's y, col along x, as the vertex
 order); corners 0, 4, 20, 24, centre 12, edge midpoints 2, 10, 14, 22. A group's position is its
-members' mean, and it is visible when at least 15 of its 25 members are.
+members' mean, and it is visible when at least 15 of its 25 members are. A group's tip is the member
+where it meets the cloth's rim (`group_tips`: the corner of a corner group).
 """
 
 from __future__ import annotations
@@ -67,3 +68,25 @@ def group_visible_counts(visible: np.ndarray, members: np.ndarray) -> np.ndarray
 def group_visibility(visible: np.ndarray, members: np.ndarray, min_visible: int = MIN_VISIBLE) -> np.ndarray:
     """Whether every group is visible (at least `min_visible` members are): `[B, G]` or `[G]` bool."""
     return group_visible_counts(visible, members) >= min_visible
+
+
+def group_tips(template: ClothTemplate, members: np.ndarray) -> np.ndarray:
+    """Every group's tip: the member nearest (rest xy) the point where the ray from the template's
+    centre through the group's rest centroid leaves the template's rest rectangle; the corner vertex
+    of a corner group, the middle of the outer row of an edge group, the member nearest the centre
+    for a group centred there. `[G, M]` members -> `[G]` int64 vertex indices.
+    """
+    rest = np.asarray(template.vertices_rest, dtype=np.float64)[:, :2]
+    lo, hi = rest.min(axis=0), rest.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    out = []
+    for m in np.asarray(members):
+        u = rest[m].mean(axis=0) - centre
+        if np.linalg.norm(u) < 1e-9:
+            point = centre
+        else:
+            # The ray leaves the rectangle where its first coordinate reaches the half side.
+            t = np.min([half[d] / abs(u[d]) for d in range(2) if abs(u[d]) > 1e-12])
+            point = centre + t * u
+        out.append(int(m[np.argmin(np.linalg.norm(rest[m] - point, axis=1))]))
+    return np.asarray(out, dtype=np.int64)

@@ -115,6 +115,11 @@ class RolloutQueryingPolicy:
             group is pinched at its visible member nearest the group's position (picks at least
             `min_separation` apart); 0: none. On a crumpled cloth that hides a corner, the flip
             through the target's best pairs may still be done at the part of the group in view.
+        tip_levels: the list's first `tip_levels` levels also give candidates pinched at the groups'
+            tips (`groups.group_tips`: a corner group at its corner), each group at its visible member
+            nearest its tip (at least one visible; picks at least `min_separation` apart); 0: none.
+            A flip through two corners folds along the line between them; grasped at the group's
+            mean, 2-3 cm inside the corners, the hanging cloth's tips fall over and land offset.
         variants: flings tried through each candidate pair, as overrides of `fling` (FlingRanges
             fields, e.g. `{"forward": 0.10}`); `fling` itself is always tried first. The chosen
             variant's overrides are in the choice's `info["fling"]`, which the trials carry out.
@@ -134,15 +139,17 @@ class RolloutQueryingPolicy:
 
     def __init__(self, lists: dict[str, Any], target: str, template: ClothTemplate, sim, fling,
                  candidates: int = 8, min_separation: float = MIN_PICK_SEPARATION_M, executor=None,
-                 variants: Sequence[dict[str, float]] = (), partial_levels: int = 0) -> None:
+                 variants: Sequence[dict[str, float]] = (), partial_levels: int = 0, tip_levels: int = 0) -> None:
         if int(candidates) < 1:
             raise ValueError(f"rollout policy: candidates must be >= 1, got {candidates!r}")
-        if int(partial_levels) != partial_levels or partial_levels < 0:
-            raise ValueError(f"rollout policy: partial_levels must be an integer >= 0, got {partial_levels!r}")
-        self.partial_levels = int(partial_levels)
+        for name, value in (("partial_levels", partial_levels), ("tip_levels", tip_levels)):
+            if int(value) != value or value < 0:
+                raise ValueError(f"rollout policy: {name} must be an integer >= 0, got {value!r}")
+        self.partial_levels, self.tip_levels = int(partial_levels), int(tip_levels)
         self.variants = [{}] + [dict(v) for v in variants if v]
         self.flings = [fling_ranges(v, fling) for v in self.variants]
         self.query = QueryingPolicy(lists, target, template, min_separation)
+        self.tips = G.group_tips(template, self.query.members)
         self.template, self.target = template, target
         self.sim = action_simulator(sim)
         self.candidates, self.executor = int(candidates), executor
@@ -156,7 +163,7 @@ class RolloutQueryingPolicy:
 
     def _partial(self, view: View, b: int, pos: np.ndarray, vis: np.ndarray, taken: set) -> list:
         """Candidates of the first `partial_levels` levels with a partly visible group, not in `taken`:
-        `(pair, level, pick_a, pick_b, True)`, each group pinched at its visible member nearest its position."""
+        `(pair, level, pick_a, pick_b, "partial")`, each group pinched at its visible member nearest its position."""
         out = []
         seen = set(taken)
         for level in range(min(self.partial_levels, len(self.query.levels))):
@@ -168,7 +175,32 @@ class RolloutQueryingPolicy:
                 pa, pb = (self._visible_pinch(view, b, g, pos[g]) for g in (i, j))
                 if pa is None or pb is None or float(np.linalg.norm(pa - pb)) < self.query.min_separation:
                     continue
-                out.append(((int(i), int(j)), level, pa, pb, True))
+                out.append(((int(i), int(j)), level, pa, pb, "partial"))
+        return out
+
+    def _tipped(self, view: View, b: int) -> list:
+        """Candidates of the first `tip_levels` levels pinched at the groups' tips:
+        `(pair, level, pick_a, pick_b, "tip")`, each group at its visible member nearest (rest) its tip."""
+        out = []
+        seen = set()
+        rest = np.asarray(self.template.vertices_rest, dtype=np.float64)[:, :2]
+        for level in range(min(self.tip_levels, len(self.query.levels))):
+            for i, j in self.query.levels[level]:
+                key = tuple(sorted((int(i), int(j))))
+                if key in seen:
+                    continue
+                seen.add(key)
+                picks = []
+                for g in (int(i), int(j)):
+                    members = self.query.members[g]
+                    shown = members[np.asarray(view.visible[b])[members]]
+                    if shown.size == 0:
+                        break
+                    k = shown[int(np.argmin(np.linalg.norm(rest[shown] - rest[self.tips[g]], axis=1)))]
+                    picks.append(np.asarray(view.vertices[b], dtype=np.float64)[k, :2].copy())
+                if len(picks) < 2 or float(np.linalg.norm(picks[0] - picks[1])) < self.query.min_separation:
+                    continue
+                out.append(((int(i), int(j)), level, picks[0], picks[1], "tip"))
         return out
 
     def _visible_pinch(self, view: View, b: int, g: int, position: np.ndarray) -> np.ndarray | None:
@@ -181,16 +213,17 @@ class RolloutQueryingPolicy:
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
         pos, vis, counts = _groups(view, self.query.members)
-        owner, pairs, levels, picks, variant, partial = [], [], [], [], [], []
+        owner, pairs, levels, picks, variant, kinds = [], [], [], [], [], []
         for b in range(len(pos)):
             found = query_candidates(self.query.levels, vis[b], counts[b], pos[b], self.query.min_separation,
                                      self.candidates)
-            cands = [(pair, level, pos[b, pair[0], :2], pos[b, pair[1], :2], False) for pair, level in found]
+            cands = [(pair, level, pos[b, pair[0], :2], pos[b, pair[1], :2], "group") for pair, level in found]
             cands += self._partial(view, b, pos[b], vis[b], {tuple(sorted(p)) for p, _ in found})
-            for pair, level, pa, pb, part in cands:
+            cands += self._tipped(view, b)
+            for pair, level, pa, pb, kind in cands:
                 for v in range(len(self.variants)):
                     owner.append(b); pairs.append(pair); levels.append(level); variant.append(v)
-                    picks.append(np.stack([pa, pb])); partial.append(part)
+                    picks.append(np.stack([pa, pb])); kinds.append(kind)
         owner_a, picks_a = np.array(owner), np.stack(picks)
         swapped = np.zeros(len(owner), dtype=bool)
         if self.executor is not None:
@@ -221,7 +254,9 @@ class RolloutQueryingPolicy:
             if self.executor is not None:
                 info["robot_clean_candidates"] = int(clean[rows].sum())
             if self.partial_levels:
-                info["partial"] = bool(partial[k])
+                info["partial"] = kinds[k] == "partial"
+            if self.tip_levels:
+                info["tip"] = kinds[k] == "tip"
             out.append(Choice(picks_a[k].copy(), pair, pos[b], vis[b], info))
         return out
 

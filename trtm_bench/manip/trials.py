@@ -313,7 +313,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     continue
                 rows[b][f"pair_{step}"] = "-".join(map(str, choices[b].pair)) if choices[b].pair else ""
                 rows[b][f"picks_{step}"] = " ".join(f"{v:.4f}" for v in np.ravel(choices[b].picks))
-                for key in ("level", "rank", "predicted", "variant", "partial", "robot_clean_candidates"):
+                for key in ("level", "rank", "predicted", "variant", "partial", "tip", "robot_clean_candidates"):
                     if key in choices[b].info:
                         rows[b][f"{key}_{step}"] = choices[b].info[key]
                 report = done.reports[b] if done.reports is not None else None
@@ -369,6 +369,7 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
         mine["candidates"] = spec.extra["candidates"]  # the rollout policy's pairs per cloth
         mine["variants"] = spec.extra.get("variants", [])  # and the flings it tries through each
         mine["partial_levels"] = spec.extra.get("partial_levels", 0)  # and its partly visible pairs
+        mine["tip_levels"] = spec.extra.get("tip_levels", 0)  # and its pairs pinched at the tips
     if path.exists():
         try:
             theirs = json.loads(path.read_text())
@@ -379,6 +380,7 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
         if "candidates" in theirs:
             theirs.setdefault("variants", [])  # and rollouts from before the variants tried none
             theirs.setdefault("partial_levels", 0)
+            theirs.setdefault("tip_levels", 0)
         if theirs != json.loads(json.dumps(mine)):
             raise ValueError(f"{path}: {out} holds trials of another spec {theirs}; expected {mine} "
                              "(use another --out or delete the folder)")
