@@ -71,9 +71,10 @@ manip:
   # simulator from the mesh in hand (Simu-GT and Simu-RE), each with the trials' fling and with every
   # fling of `variants` (overrides of `fling`), the best outcome the robot carries out cleanly taken;
   # partial_levels: the list's first levels also tried where their groups are only partly visible
-  # (pinched at a visible member); targets: where it runs
-  rollout: {candidates: 8, variants: [{forward: 0.10}, {stretch: 1.0}], partial_levels: 1,
-            targets: [triangle, rectangle]}
+  # (pinched at a visible member); tip_levels: the list's first levels also tried pinched at the groups'
+  # tips (a corner group at its corner); targets: where it runs
+  rollout: {candidates: 8, variants: [{forward: 0.10}, {stretch: 1.0}, {backward: 0.25}], partial_levels: 1,
+            tip_levels: 1, targets: [triangle, rectangle]}
   baselines:
     smoke: {value_net_samples: 16, value_net_epochs: 5, vcd_samples: 16, vcd_epochs: 5, vcd_shots: 16}
     cpu: {value_net_samples: 256, value_net_epochs: 40, vcd_samples: 128, vcd_epochs: 25, vcd_shots: 100}
