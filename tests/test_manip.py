@@ -300,7 +300,7 @@ def test_rollout_policy_tries_the_top_pairs_pinched_at_their_tips(querying, temp
     assert a.info["partial"] and "tip" not in a.info
     assert b.info["tip"] and not b.info["partial"] and b.info["level"] == 0 and set(b.pair) == set(a.pair)
     assert b.info["n_candidates"] == a.info["n_candidates"] + len(lists["targets"]["triangle"]["levels"][0])
-    # the same pair pinched at its corners folds the diagonal better than at the visible members nearest its means
+    # on this cloth the same pair pinched at its corners lands better than at the visible members nearest its means
     assert b.info["predicted"] > a.info["predicted"] + 0.05
     members, tips = G.group_members(template), G.group_tips(template, G.group_members(template))
     rest = template.vertices_rest[:, :2]

@@ -118,8 +118,10 @@ class RolloutQueryingPolicy:
         tip_levels: the list's first `tip_levels` levels also give candidates pinched at the groups'
             tips (`groups.group_tips`: a corner group at its corner), each group at its visible member
             nearest its tip (at least one visible; picks at least `min_separation` apart); 0: none.
-            A flip through two corners folds along the line between them; grasped at the group's
-            mean, 2-3 cm inside the corners, the hanging cloth's tips fall over and land offset.
+            Not a better grasp in itself (from the flat cloth the triangle's diagonals score 92.0 and
+            92.3 grasped at the corner groups' means, 4.2 cm inside the corners, and 74.8 and 93.1 at
+            the corners, the trials' fling), but a crumpled cloth grasped elsewhere on the same groups
+            lands differently, and the rollouts keep the better.
         variants: flings tried through each candidate pair, as overrides of `fling` (FlingRanges
             fields, e.g. `{"forward": 0.10}`); `fling` itself is always tried first. The chosen
             variant's overrides are in the choice's `info["fling"]`, which the trials carry out.
