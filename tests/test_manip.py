@@ -536,6 +536,21 @@ def test_fig5_table_and_png(tmp_path):
     assert list(b["mean"].round(3)) == [55.0, 65.0, 75.0, 85.0, 90.0]
     assert (tmp_path / "fig5.png").stat().st_size > 10_000 and (tmp_path / "fig5.csv").exists()
 
+    # new runs added to that figure: its bars are kept where the new tree has none of the same method
+    new = tmp_path / "new"
+    (new / "dual_arm/triangle/gt-rollout").mkdir(parents=True)
+    write_tables(new / "dual_arm/triangle/gt-rollout", rows(tri, [[0.1, 0.95]] * 2), tri)
+    (new / "dual_arm/triangle/gt").mkdir(parents=True)
+    write_tables(new / "dual_arm/triangle/gt", rows(tri, [[0.1, 0.2]] * 2), tri)
+    merged = make_fig5(new, new / "fig5.png", new / "fig5.csv", base_table=tmp_path / "fig5.csv")
+    m = merged[merged.target == "triangle"].set_index("method")["mean"]
+    assert list(m.index) == list(DUAL_METHODS)  # in the figure's order
+    assert m["gt-rollout"] == pytest.approx(95.0) and m["gt"] == pytest.approx(20.0)  # the new runs win
+    assert m["re"] == pytest.approx(t["re"]) and len(merged[merged.panel == "b"]) == 5  # the rest kept
+    (new / "bad.csv").write_text("panel,target\na,flat\n")
+    with pytest.raises(ValueError, match=r"bad\.csv: not a Fig\. 5 table, missing column"):
+        make_fig5(new, new / "fig5.png", new / "fig5.csv", base_table=new / "bad.csv")
+
 
 def test_summary_keeps_broken_trials_at_their_last_sound_state():
     from trtm_bench.manip.trials import TrialSpec, summarise

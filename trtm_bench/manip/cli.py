@@ -217,7 +217,7 @@ def cmd_single_arm(args: argparse.Namespace) -> int:
 def cmd_fig5(args: argparse.Namespace) -> int:
     from trtm_bench.manip.fig5 import make_fig5
 
-    table = make_fig5(args.trials, args.out, args.csv)
+    table = make_fig5(args.trials, args.out, args.csv, base_table=args.base_table)
     print(table.to_string(index=False))
     return 0
 
@@ -299,6 +299,8 @@ def register(sub) -> None:
     f5.add_argument("--trials", default="data/trials")
     f5.add_argument("--out", default="reports/fig5.png")
     f5.add_argument("--csv", default="reports/fig5.csv")
+    f5.add_argument("--base-table", help="an earlier Fig. 5 CSV: its bars are kept where --trials has none of "
+                                         "the same target and method")
     f5.set_defaults(func=cmd_fig5)
 
 

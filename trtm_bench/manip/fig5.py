@@ -142,9 +142,42 @@ def draw(table: pd.DataFrame):
     return fig
 
 
-def make_fig5(trials: str | Path, out_png: str | Path, out_csv: str | Path) -> pd.DataFrame:
-    """Write Fig. 5 (PNG) and the table behind it (CSV) atomically; returns the table's `all`-tier rows."""
+TABLE_COLUMNS = ("panel", "target", "method", "step", "tier", "metric", "mean", "ci_low", "ci_high", "n", "n_broken",
+                 "paper", "paper_source")
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """A Fig. 5 table written by `make_fig5` (its CSV), checked for the columns it needs."""
+    path = Path(path)
+    try:
+        table = pd.read_csv(path, keep_default_na=True)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise ValueError(f"{path}: not a readable Fig. 5 table ({exc})") from exc
+    missing = [c for c in TABLE_COLUMNS if c not in table.columns]
+    if missing:
+        raise ValueError(f"{path}: not a Fig. 5 table, missing column(s) {missing}; expected {list(TABLE_COLUMNS)}")
+    table["paper_source"] = table["paper_source"].fillna("")
+    return table[list(TABLE_COLUMNS)]
+
+
+def make_fig5(trials: str | Path, out_png: str | Path, out_csv: str | Path,
+              base_table: str | Path | None = None) -> pd.DataFrame:
+    """Write Fig. 5 (PNG) and the table behind it (CSV) atomically; returns the table's `all`-tier rows.
+
+    `base_table`: an earlier Fig. 5 CSV whose bars and curves are kept where `trials` has no summary
+    of the same (panel, target, method), so new runs can be added to a figure whose other trials are
+    no longer at hand.
+    """
     table = collect_table(trials)
+    if base_table is not None:
+        base = read_table(base_table)
+        have = set(map(tuple, table[["panel", "target", "method"]].values)) if len(table) else set()
+        kept = base[[tuple(k) not in have for k in base[["panel", "target", "method"]].values]]
+        table = pd.concat([kept, table], ignore_index=True) if len(table) else kept.reset_index(drop=True)
+        order = {"panel": {"a": 0, "b": 1}, "target": {t: k for k, t in enumerate(TARGET_COLOURS)},
+                 "method": {m: k for k, m in enumerate([*DUAL_METHODS, *SINGLE_METHODS])}}
+        table = table.sort_values(["panel", "target", "method", "step"], kind="stable",
+                                  key=lambda c: c.map(order[c.name]) if c.name in order else c).reset_index(drop=True)
     if table.empty:
         raise ValueError(f"{trials}: no trial summaries found (expected dual_arm/<target>/<method>/summary.json "
                          "or single_arm/<policy>/summary.json)")
