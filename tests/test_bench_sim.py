@@ -28,13 +28,26 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     from trtm_bench.bench.generate import format_table
     from trtm_bench.bench.generate import run_bench as run_generate
 
-    report = run_generate(batch=2, samples=2, image_size=64, template="smaller_square")
+    params = tmp_path / "params.yaml"
+    params.write_text("profiles:\n  smoke: {count: 4, batch: 2}\n  paper: {count: 400, batch: 3}\n")
+    report = run_generate(batch=2, samples=2, image_size=64, template="smaller_square", params_file=params)
     assert set(report["tiers"]) == {"drag", "fold", "drop"}
     assert report["render_ms_per_image"] > 0
     assert report["projected_hours"]["paper"] > report["projected_hours"]["smoke"] > 0
     assert "profile paper" in format_table(report)
     for r in report["tiers"].values():
         assert r["lanes_speedup"] == r["samples_per_s"] / r["one_lane_samples_per_s"] > 0
+    # The paper profile's larger batch is measured at that batch and projected from its own rate.
+    assert set(report["at_profile_batch"]) == {"paper"}
+    paper = report["at_profile_batch"]["paper"]
+    assert paper["batch"] == 3 and all(t["draws"] >= 3 for t in paper["tiers"].values())
+    assert report["projected_hours"]["paper"] == 3 * 400 / paper["samples_per_s_all_tiers"] / 3600
+    assert report["projected_hours"]["smoke"] == 3 * 4 / report["samples_per_s_all_tiers"] / 3600
+    assert "profile paper at its batch 3" in format_table(report)
+    flat = run_generate(batch=2, samples=2, image_size=64, template="smaller_square", params_file=params,
+                        one_lane=False, profile_batches=False)
+    assert "at_profile_batch" not in flat
+    assert flat["projected_hours"]["paper"] == 3 * 400 / flat["samples_per_s_all_tiers"] / 3600
 
 
 def test_frame_breakdown_splits_a_frame_into_its_parts():

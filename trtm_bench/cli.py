@@ -66,7 +66,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 def cmd_bench_generate(args: argparse.Namespace) -> int:
     return _bench(args, "generate", batch=args.batch, samples=args.samples, image_size=args.image_size,
-                  device=args.device, breakdown=args.breakdown, one_lane=not args.no_one_lane)
+                  device=args.device, breakdown=args.breakdown, one_lane=not args.no_one_lane,
+                  profile_batches=not args.no_profile_batches)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -236,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also split one kernel frame into constraints, contacts and candidate rebuilds")
     b_gen.add_argument("--no-one-lane", action="store_true",
                        help="skip the same tiers run one cloth per lane (the lanes' speed-up)")
+    b_gen.add_argument("--no-profile-batches", action="store_true",
+                       help="project every profile from --batch, without measuring larger profile batches at their own")
     b_gen.set_defaults(func=cmd_bench_generate)
     b_mod = bench_sub.add_parser("model", help="reconstruction ms per image and training samples/s")
     b_mod.add_argument("--json", help="write the full report here")

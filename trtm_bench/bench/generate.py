@@ -87,11 +87,14 @@ def _tier_rate(sim: ClothSimulator, tier: str, samples: int, batch: int) -> tupl
 
 def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224, device: str = "cpu",
               params_file: str | Path = "params.yaml", template: str = "template_square",
-              breakdown: bool = False, one_lane: bool = True) -> dict[str, Any]:
+              breakdown: bool = False, one_lane: bool = True, profile_batches: bool = True) -> dict[str, Any]:
     """Samples/s of each tier at `batch`, render ms per image, and the hours each profile would take.
 
     `one_lane`: also run each tier with one cloth per lane (`ClothSimulator(lanes=1)`: no SIMD over
     cloths, each thread advancing one cloth at a time), in the same run, for the lanes' speed-up.
+    `profile_batches`: a profile of `params_file` whose batch is larger than `batch` (the paper's 128)
+    is also measured at its own batch (one batch per tier) and projected from that rate: a larger
+    batch keeps the lanes and threads busier to the end of each programme stage.
     """
     tmpl = get_template(template)
     sim = ClothSimulator(tmpl, device=device)
@@ -122,7 +125,16 @@ def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224
     if Path(params_file).exists():
         with open(params_file) as fh:
             profiles = (yaml.safe_load(fh) or {}).get("profiles", {})
-        out["projected_hours"] = {name: len(TIERS) * int(p["count"]) / rate / 3600
+        rates = {}
+        for name, p in profiles.items():
+            own = int(p.get("batch", batch))
+            if profile_batches and own > batch:
+                tiers = {t: _tier_rate(sim, t, own, own)[0] for t in tqdm(TIERS, desc=f"profile {name}, batch {own}",
+                                                                          unit="tier")}
+                rates[name] = len(TIERS) / sum(1.0 / t["samples_per_s"] for t in tiers.values())
+                out.setdefault("at_profile_batch", {})[name] = {"batch": own, "tiers": tiers,
+                                                                "samples_per_s_all_tiers": rates[name]}
+        out["projected_hours"] = {name: len(TIERS) * int(p["count"]) / rates.get(name, rate) / 3600
                                   for name, p in profiles.items() if "count" in p}
     return out
 
@@ -133,6 +145,9 @@ def format_table(report: dict[str, Any]) -> str:
         extra = (f" {r['one_lane_samples_per_s']:9.2f} {r['lanes_speedup']:8.2f}x" if "lanes_speedup" in r else "")
         lines.append(f"{tier:6} {r['samples_per_s']:10.2f} {100 * r['rejected_fraction']:8.1f}%{extra}")
     lines.append(f"render {report['image_size']} px: {report['render_ms_per_image']:.2f} ms/image")
+    for name, run in report.get("at_profile_batch", {}).items():
+        rates = ", ".join(f"{tier} {r['samples_per_s']:.2f}" for tier, r in run["tiers"].items())
+        lines.append(f"profile {name} at its batch {run['batch']}: {rates} samples/s")
     for name, hours in report.get("projected_hours", {}).items():
         lines.append(f"profile {name}: {hours:.2f} h projected on this machine")
     if "frame_breakdown_one_core" in report:

@@ -83,9 +83,12 @@ def _cell_key(ix, iy, iz, mask):
 
 
 @njit(inline="always", error_model="numpy")
-def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col, radius_vt,
+def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col, radius_vt, near,
                       cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
-    """Test the triangles around vertex j against vertex i; append those within radius_vt."""
+    """Test the triangles around vertex j against vertex i; append those within radius_vt.
+
+    `near`: whether j can lie in i's 1-ring by the exclusion rule below (on another layer, both on a
+    seam); otherwise every triangle of j holds j and is outside that ring, and the rule is skipped."""
     max_cand = cand_v.shape[0]
     for s in range(vert_tris.shape[1]):
         t = vert_tris[j, s]
@@ -97,8 +100,10 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, 
             continue
         # A triangle inside the vertex's 1-ring on its layer is held in place by the springs (it lies
         # ~0.7 edge or more from the vertex at rest); across a seam, the sewn partner's 1-ring likewise.
-        far = 0
+        far = 0 if near else 1
         for iv in (ia, ib, ic):
+            if far == 1:
+                break
             dr = abs(g_row[iv] - ri)
             dc = abs(g_col[iv] - ci)
             cheb = dr if dr > dc else dc
@@ -173,13 +178,16 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                     continue
                 j = li * n_grid + r * cols + c
                 d0 = x[i, 0] - x[j, 0]; d1 = x[i, 1] - x[j, 1]; d2 = x[i, 2] - x[j, 2]
+                dj2 = d0 * d0 + d1 * d1 + d2 * d2
+                if dj2 > (radius_vt + edge_max) ** 2:
+                    continue  # out of reach at any pair radius (r_pair <= radius_vt)
                 # Neighbours two rings apart approach only as fast as the cloth folds between them:
                 # their skin follows their relative speed, not the fastest vertex's.
                 rv = math.sqrt((vel[i, 0] - vel[j, 0]) ** 2 + (vel[i, 1] - vel[j, 1]) ** 2 + (vel[i, 2] - vel[j, 2]) ** 2)
                 r_pair = min(radius_vt, thickness + 1e-3 + 8.0 * rv * frame_dt)
-                if d0 * d0 + d1 * d1 + d2 * d2 <= (r_pair + edge_max) ** 2:
+                if dj2 <= (r_pair + edge_max) ** 2:
                     n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
-                                               r_pair, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
+                                               r_pair, False, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
         # Everything else, through the hash: the 3x3x3 block of cells of side r around x_i.
         bx = int(math.floor(x[i, 0] / cs)) - 1; by = int(math.floor(x[i, 1] / cs)) - 1
         bz = int(math.floor(x[i, 2] / cs)) - 1
@@ -194,8 +202,9 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                             continue
                         if g_layer[j] == li and abs(g_row[j] - ri) <= 2 and abs(g_col[j] - ci) <= 2:
                             continue
+                        near = g_layer[j] != li and excluded[i] and excluded[j]
                         n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
-                                                   radius_vt, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
+                                                   radius_vt, near, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
     return n_cand
 
 
