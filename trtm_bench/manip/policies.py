@@ -163,55 +163,52 @@ class RolloutQueryingPolicy:
             return cloth_coverage(vertices, self.template)
         return silhouette_similarity(vertices, self.template, self.masks)
 
+    def _first_pairs(self, levels: int, taken: set):
+        """The pairs of the first `levels` levels of the list, each once, leaving out those in `taken`."""
+        seen = set(taken)
+        for level in range(min(levels, len(self.query.levels))):
+            for i, j in self.query.levels[level]:
+                key = tuple(sorted((int(i), int(j))))
+                if key not in seen:
+                    seen.add(key)
+                    yield (int(i), int(j)), level
+
     def _partial(self, view: View, b: int, pos: np.ndarray, vis: np.ndarray, taken: set) -> list:
         """Candidates of the first `partial_levels` levels with a partly visible group, not in `taken`:
         `(pair, level, pick_a, pick_b, "partial")`, each group pinched at its visible member nearest its position."""
         out = []
-        seen = set(taken)
-        for level in range(min(self.partial_levels, len(self.query.levels))):
-            for i, j in self.query.levels[level]:
-                key = tuple(sorted((int(i), int(j))))
-                if key in seen or (vis[i] and vis[j]):
-                    continue
-                seen.add(key)
-                pa, pb = (self._visible_pinch(view, b, g, pos[g]) for g in (i, j))
-                if pa is None or pb is None or float(np.linalg.norm(pa - pb)) < self.query.min_separation:
-                    continue
-                out.append(((int(i), int(j)), level, pa, pb, "partial"))
+        for (i, j), level in self._first_pairs(self.partial_levels, taken):
+            if vis[i] and vis[j]:
+                continue
+            pa, pb = (self._visible_pinch(view, b, g, pos[g]) for g in (i, j))
+            if pa is None or pb is None or float(np.linalg.norm(pa - pb)) < self.query.min_separation:
+                continue
+            out.append(((i, j), level, pa, pb, "partial"))
         return out
 
     def _tipped(self, view: View, b: int) -> list:
         """Candidates of the first `tip_levels` levels pinched at the groups' tips:
         `(pair, level, pick_a, pick_b, "tip")`, each group at its visible member nearest (rest) its tip."""
         out = []
-        seen = set()
         rest = np.asarray(self.template.vertices_rest, dtype=np.float64)[:, :2]
-        for level in range(min(self.tip_levels, len(self.query.levels))):
-            for i, j in self.query.levels[level]:
-                key = tuple(sorted((int(i), int(j))))
-                if key in seen:
-                    continue
-                seen.add(key)
-                picks = []
-                for g in (int(i), int(j)):
-                    members = self.query.members[g]
-                    shown = members[np.asarray(view.visible[b])[members]]
-                    if shown.size == 0:
-                        break
-                    k = shown[int(np.argmin(np.linalg.norm(rest[shown] - rest[self.tips[g]], axis=1)))]
-                    picks.append(np.asarray(view.vertices[b], dtype=np.float64)[k, :2].copy())
-                if len(picks) < 2 or float(np.linalg.norm(picks[0] - picks[1])) < self.query.min_separation:
-                    continue
-                out.append(((int(i), int(j)), level, picks[0], picks[1], "tip"))
+        for (i, j), level in self._first_pairs(self.tip_levels, set()):
+            pa, pb = (self._visible_pinch(view, b, g, rest[self.tips[g]], space=rest) for g in (i, j))
+            if pa is None or pb is None or float(np.linalg.norm(pa - pb)) < self.query.min_separation:
+                continue
+            out.append(((i, j), level, pa, pb, "tip"))
         return out
 
-    def _visible_pinch(self, view: View, b: int, g: int, position: np.ndarray) -> np.ndarray | None:
+    def _visible_pinch(self, view: View, b: int, g: int, position: np.ndarray,
+                       space: np.ndarray | None = None) -> np.ndarray | None:
+        """The current xy of group g's visible member nearest `position`, nearness measured in `space`
+        (`[V, 2]` coordinates, e.g. the rest mesh's; default: the current xy); None when none is visible."""
         members = self.query.members[g]
         shown = members[np.asarray(view.visible[b])[members]]
         if shown.size == 0:
             return None
-        xy = np.asarray(view.vertices[b], dtype=np.float64)[shown, :2]
-        return xy[int(np.argmin(np.linalg.norm(xy - position[None, :2], axis=1)))].copy()
+        xy = np.asarray(view.vertices[b], dtype=np.float64)[:, :2]
+        ref = xy if space is None else space
+        return xy[shown[int(np.argmin(np.linalg.norm(ref[shown] - position[None, :2], axis=1)))]].copy()
 
     def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
         pos, vis, counts = _groups(view, self.query.members)
