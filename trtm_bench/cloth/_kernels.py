@@ -84,11 +84,14 @@ def _cell_key(ix, iy, iz, mask):
 
 @njit(inline="always", error_model="numpy")
 def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col, radius_vt, near,
-                      cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
+                      tri_centre, tri_radius, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand):
     """Test the triangles around vertex j against vertex i; append those within radius_vt.
 
     `near`: whether j can lie in i's 1-ring by the exclusion rule below (on another layer, both on a
-    seam); otherwise every triangle of j holds j and is outside that ring, and the rule is skipped."""
+    seam); otherwise every triangle of j holds j and is outside that ring, and the rule is skipped.
+    `tri_centre`, `tri_radius`: a ball around each triangle (its centroid, and a radius that reaches all
+    three corners): a vertex farther than radius_vt from the ball is farther from the triangle, so the
+    closest-point test is skipped for it; the lists are the same as without the ball."""
     max_cand = cand_v.shape[0]
     for s in range(vert_tris.shape[1]):
         t = vert_tris[j, s]
@@ -97,6 +100,10 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, 
         stamp[t] = i
         ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
         if ia == i or ib == i or ic == i:
+            continue
+        q0 = x[i, 0] - tri_centre[t, 0]; q1 = x[i, 1] - tri_centre[t, 1]; q2 = x[i, 2] - tri_centre[t, 2]
+        rb = radius_vt + tri_radius[t]
+        if q0 * q0 + q1 * q1 + q2 * q2 > rb * rb:
             continue
         # A triangle inside the vertex's 1-ring on its layer is held in place by the springs (it lies
         # ~0.7 edge or more from the vertex at rest); across a seam, the sewn partner's 1-ring likewise.
@@ -132,7 +139,7 @@ def _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, 
 @njit(error_model="numpy")
 def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, frame_dt, edge_max,
                       n_grid, rows, cols, g_layer, g_row, g_col, cand_v, cand_t, cand_side, cand_dist, stamp,
-                      bucket_start, bucket_items, cells, fill):
+                      bucket_start, bucket_items, cells, fill, tri_centre, tri_radius):
     """Vertex-triangle pairs closer than `radius_vt`.
 
     A triangle near vertex i has a vertex within radius_vt + 0.75 edge of it (its nearest one).
@@ -140,6 +147,7 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
     that radius; the 16 ring-2 neighbours, which are always near, are visited by index with the
     wider radius radius_vt + edge_max so that triangles reaching into the 1-ring are not missed.
     Returns the number of candidates written (side: +1 if the vertex lies on the normal side).
+    Scratch: stamp `[F]` (the last vertex that visited each triangle), tri_centre `[F, 3]`, tri_radius `[F]`.
     """
     n_v = x.shape[0]
     radius_vv = radius_vt + 0.75 * edge_max
@@ -162,6 +170,15 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
         fill[key] += 1
     for t in range(stamp.shape[0]):
         stamp[t] = -1
+        ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+        for d in range(3):
+            tri_centre[t, d] = (x[ia, d] + x[ib, d] + x[ic, d]) / 3.0
+        m2 = 0.0
+        for iv in (ia, ib, ic):
+            m2 = max(m2, (x[iv, 0] - tri_centre[t, 0]) ** 2 + (x[iv, 1] - tri_centre[t, 1]) ** 2
+                     + (x[iv, 2] - tri_centre[t, 2]) ** 2)
+        # A nanometre and a relative 1e-9 more than the farthest corner, so rounding never drops a triangle.
+        tri_radius[t] = math.sqrt(m2) * (1.0 + 1e-9) + 1e-9
     n_cand = 0
     r2 = radius_vv * radius_vv
     for i in range(n_v):
@@ -187,7 +204,8 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                 r_pair = min(radius_vt, thickness + 1e-3 + 8.0 * rv * frame_dt)
                 if dj2 <= (r_pair + edge_max) ** 2:
                     n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
-                                               r_pair, False, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
+                                               r_pair, False, tri_centre, tri_radius, cand_v, cand_t, cand_side,
+                                               cand_dist, stamp, n_cand)
         # Everything else, through the hash: the 3x3x3 block of cells of side r around x_i.
         bx = int(math.floor(x[i, 0] / cs)) - 1; by = int(math.floor(x[i, 1] / cs)) - 1
         bz = int(math.floor(x[i, 2] / cs)) - 1
@@ -204,7 +222,8 @@ def _build_candidates(x, vel, faces, vert_tris, excluded, radius_vt, thickness, 
                             continue
                         near = g_layer[j] != li and excluded[i] and excluded[j]
                         n_cand = _add_triangles_of(x, faces, vert_tris, excluded, i, j, li, ri, ci, g_layer, g_row, g_col,
-                                                   radius_vt, near, cand_v, cand_t, cand_side, cand_dist, stamp, n_cand)
+                                                   radius_vt, near, tri_centre, tri_radius, cand_v, cand_t,
+                                                   cand_side, cand_dist, stamp, n_cand)
     return n_cand
 
 
@@ -638,6 +657,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     xs = np.zeros((n_v, 3))
     vs = np.zeros((n_v, 3))
     stamp = np.empty(faces.shape[0], dtype=np.int64)
+    tri_centre = np.empty((faces.shape[0], 3))
+    tri_radius = np.empty(faces.shape[0])
     bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
     bucket_items = np.empty(n_v, dtype=np.int64)
     cells = np.empty(n_v, dtype=np.int64)
@@ -745,7 +766,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                         n_cand[l] = _build_candidates(xs, vs, faces, vert_tris, seam_vertex, radius_vt,
                                                       thickness, frame_dt, edge_max, n_grid, rows, cols, g_layer,
                                                       g_row, g_col, cand_v[l], cand_t[l], cand_side[l], cand_dist[l],
-                                                      stamp, bucket_start, bucket_items, cells, fill)
+                                                      stamp, bucket_start, bucket_items, cells, fill, tri_centre,
+                                                      tri_radius)
                         since_build[l] = 0.0
                         n_builds[l] += 1
                         contacts[l] = max(contacts[l], n_cand[l])

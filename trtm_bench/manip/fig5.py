@@ -52,6 +52,11 @@ def _summary(path: Path) -> dict | None:
         raise ValueError(f"{f}: not a readable trial summary ({exc})") from exc
 
 
+# The columns of a Fig. 5 table, in order (what `collect_table` writes and `read_table` checks).
+TABLE_COLUMNS = ("panel", "target", "method", "step", "tier", "metric", "mean", "ci_low", "ci_high", "n", "n_broken",
+                 "paper", "paper_source")
+
+
 def collect_table(trials: str | Path) -> pd.DataFrame:
     """One row per (panel, target, method, step, tier): mean, interval, n and the paper's value (%)."""
     trials = Path(trials)
@@ -78,7 +83,7 @@ def collect_table(trials: str | Path) -> pd.DataFrame:
         if s is not None:
             for step in range(_final(s) + 1):
                 add("b", "flat", method, s, f"coverage_{step}", step)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
 
 
 def _final(summary: dict) -> int:
@@ -142,10 +147,6 @@ def draw(table: pd.DataFrame):
     return fig
 
 
-TABLE_COLUMNS = ("panel", "target", "method", "step", "tier", "metric", "mean", "ci_low", "ci_high", "n", "n_broken",
-                 "paper", "paper_source")
-
-
 def read_table(path: str | Path) -> pd.DataFrame:
     """A Fig. 5 table written by `make_fig5` (its CSV), checked for the columns it needs."""
     path = Path(path)
@@ -171,7 +172,7 @@ def make_fig5(trials: str | Path, out_png: str | Path, out_csv: str | Path,
     table = collect_table(trials)
     if base_table is not None:
         base = read_table(base_table)
-        have = set(map(tuple, table[["panel", "target", "method"]].values)) if len(table) else set()
+        have = set(map(tuple, table[["panel", "target", "method"]].values))
         kept = base[[tuple(k) not in have for k in base[["panel", "target", "method"]].values]]
         table = pd.concat([kept, table], ignore_index=True) if len(table) else kept.reset_index(drop=True)
         order = {"panel": {"a": 0, "b": 1}, "target": {t: k for k, t in enumerate(TARGET_COLOURS)},
