@@ -242,16 +242,26 @@ def _normal_of(a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @njit(error_model="numpy")
-def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_dist, n_cand, reach, thickness, mu):
+def _resolve_contacts(x, xprev, inv_w, faces, cand_v, cand_t, cand_side, cand_dist, n_cand, reach, thickness, mu, disp):
     """One Gauss-Seidel pass over the vertex-triangle candidates of one cloth that may touch
     (nearer than `reach` when listed): push each penetrating vertex one thickness off the triangle,
-    with Coulomb friction on their relative tangential motion over the substep."""
+    with Coulomb friction on their relative tangential motion over the substep.
+
+    `disp[i]`: how far vertex i has moved since the list was built, relative to a point common to the
+    cloth. A vertex and a triangle approach by at most the vertex's displacement plus the largest of
+    the corners' (a point of the triangle moves by a convex combination of its corners'), so a pair
+    listed farther apart than that plus a thickness (and the reach's half-millimetre of slack for
+    the Gauss-Seidel pushes earlier in this pass) cannot touch: it is skipped before any geometry.
+    Every pair it skips is one the tests below would leave alone, so the result is the same."""
     skin2 = (thickness + 1e-9) * (thickness + 1e-9)
     for c in range(n_cand):
         if cand_dist[c] > reach:
             continue
         i = cand_v[c]; t = cand_t[c]; side = cand_side[c]
         ia = faces[t, 0]; ib = faces[t, 1]; ic = faces[t, 2]
+        # The fastest vertex bounds `reach`; each pair's own vertices bound this (tighter) test.
+        if cand_dist[c] - disp[i] - max(disp[ia], max(disp[ib], disp[ic])) > thickness + 5e-4:
+            continue
         # A vertex one thickness or more off the triangle's plane, on its own side, is at least that
         # far from the triangle: nothing to resolve (a nm of slack covers the rounding). Compared
         # squared: off >= T |m| with T > 0 is off >= 0 and off^2 >= T^2 |m|^2.
@@ -547,9 +557,9 @@ def _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h):
 
 
 @njit(error_model="numpy")
-def _moved_since_build(x, x_build, moved2):
+def _moved_since_build(x, x_build, moved2, centre):
     # Largest displacement of a vertex since the candidate list was built, relative to the centre
-    # of the displacements' bounding box, squared: `moved2[l]`.
+    # of the displacements' bounding box (`centre[:, l]`), squared: `moved2[l]`.
     n_l = x.shape[2]
     lo = np.full((3, n_l), 1e30)
     hi = np.full((3, n_l), -1e30)
@@ -561,12 +571,26 @@ def _moved_since_build(x, x_build, moved2):
                 hi[d, l] = max(hi[d, l], e)
     for l in range(n_l):
         moved2[l] = 0.0
+        for d in range(3):
+            centre[d, l] = 0.5 * (lo[d, l] + hi[d, l])
     for i in range(x.shape[0]):
         for l in range(n_l):
             m2 = ((x[i, 0, l] - x_build[i, 0, l] - 0.5 * (lo[0, l] + hi[0, l])) ** 2
                   + (x[i, 1, l] - x_build[i, 1, l] - 0.5 * (lo[1, l] + hi[1, l])) ** 2
                   + (x[i, 2, l] - x_build[i, 2, l] - 0.5 * (lo[2, l] + hi[2, l])) ** 2)
             moved2[l] = max(moved2[l], m2)
+
+
+@njit(error_model="numpy")
+def _displacements(x, x_build, centre, disp):
+    # Each vertex's displacement since the candidate list was built, relative to `centre[:, l]`
+    # (any common point bounds how fast two vertices approach): `disp[l, i]`.
+    n_l = x.shape[2]
+    for i in range(x.shape[0]):
+        for l in range(n_l):
+            disp[l, i] = math.sqrt((x[i, 0, l] - x_build[i, 0, l] - centre[0, l]) ** 2
+                                   + (x[i, 1, l] - x_build[i, 1, l] - centre[1, l]) ** 2
+                                   + (x[i, 2, l] - x_build[i, 2, l] - centre[2, l]) ** 2)
 
 
 @njit(error_model="numpy")
@@ -659,6 +683,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     stamp = np.empty(faces.shape[0], dtype=np.int64)
     tri_centre = np.empty((faces.shape[0], 3))
     tri_radius = np.empty(faces.shape[0])
+    disp = np.zeros((n_l, n_v))
+    centre = np.zeros((3, n_l))
     bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
     bucket_items = np.empty(n_v, dtype=np.int64)
     cells = np.empty(n_v, dtype=np.int64)
@@ -750,7 +776,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                 # of its corners' d, so a cloth carried or falling as a whole keeps its list);
                 # c is the centre of the displacements' bounding box. Checked every substep,
                 # so the look-ahead is one substep of the fastest vertex, not a frame.
-                _moved_since_build(x, x_build, moved2)
+                _moved_since_build(x, x_build, moved2, centre)
                 for l in range(n_l):
                     if cloth[l] < 0:
                         continue
@@ -763,6 +789,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                 xs[i, d] = x[i, d, l]
                                 vs[i, d] = vel[i, d, l]
                                 x_build[i, d, l] = x[i, d, l]
+                        for d in range(3):
+                            centre[d, l] = 0.0
                         n_cand[l] = _build_candidates(xs, vs, faces, vert_tris, seam_vertex, radius_vt,
                                                       thickness, frame_dt, edge_max, n_grid, rows, cols, g_layer,
                                                       g_row, g_col, cand_v[l], cand_t[l], cand_side[l], cand_dist[l],
@@ -800,6 +828,10 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                             anchor[g, d, l] = x[a, d, l]
                 if any_held:
                     _long_range_attach(x, inv_w, lra_limit[g], anchor[g])
+            if self_collision:
+                # Per-vertex displacements for the contacts' pair test (relative to the centre found at
+                # this substep's list check, reset to 0 by a rebuild; any common point bounds approach).
+                _displacements(x, x_build, centre, disp)
             for l in range(n_l):
                 if cloth[l] < 0:
                     continue
@@ -810,7 +842,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                 if n_cand[l] > 0:
                     # In place on the lane (a copy to vertex-major order measured no faster).
                     _resolve_contacts(x[:, :, l], xprev[:, :, l], inv_w[:, l], faces, cand_v[l], cand_t[l],
-                                      cand_side[l], cand_dist[l], n_cand[l], reach, thickness, self_friction)
+                                      cand_side[l], cand_dist[l], n_cand[l], reach, thickness, self_friction, disp[l])
             _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h)
         if internal_damping > 0.0:
             _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
