@@ -2,6 +2,9 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from trtm_bench.bench.sim import format_table, run_bench
 from trtm_bench.cli import main
 
@@ -51,16 +54,45 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
 
 
 def test_frame_breakdown_splits_a_frame_into_its_parts():
-    import numba
+    from trtm_bench.bench.generate import format_table, frame_breakdown
+    from trtm_bench.cloth._kernels import SECTIONS
 
-    from trtm_bench.bench.generate import frame_breakdown
+    b = frame_breakdown("smaller_square", samples=2)
+    assert set(b) == {"drag", "fold", "drop"}
+    for tier, parts in b.items():
+        assert abs(sum(parts[name] for name in SECTIONS) - 1.0) < 1e-9
+        assert parts["constraints"] > 0 and parts["rebuild"] > 0 and parts["contacts"] > 0
+        assert parts["rebuilds_per_frame"] > 0 and parts["frames"] > 0 and parts["thread_ms_per_frame"] > 0
+    assert "drop frame (" in format_table({"tiers": {}, "image_size": 8, "render_ms_per_image": 1.0,
+                                           "frame_breakdown": b})
 
-    threads = numba.get_num_threads()
-    b = frame_breakdown("smaller_square", cloths=2)
-    assert numba.get_num_threads() == threads      # the one-core measurement gives the threads back
-    assert b["constraints_ms"] > 0 and b["rebuilds_per_frame"] > 0 and b["ms_per_rebuild"] > 0
-    assert b["constraints_ms"] < b["frame_ms"]
-    assert abs(b["constraints_ms"] + b["contacts_ms"] + b["rebuild_ms"] - b["frame_ms"]) < 1e-9
+
+def test_profiled_kernel_gives_the_same_results_and_counts_cycles():
+    from trtm_bench.cloth import actions
+    from trtm_bench.cloth._kernels import SECTIONS
+    from trtm_bench.cloth.simulator import ClothSimulator
+    from trtm_bench.cloth.templates import get_template
+    from trtm_bench.cloth.tiers import initial_state
+    from trtm_bench.cloth.trajectory import GripperTrajectory
+
+    tmpl = get_template("smaller_square")
+    plain, profiled = ClothSimulator(tmpl), ClothSimulator(tmpl, profile=True)
+    xs, trajs = [], []
+    for k in range(3):
+        rng = np.random.default_rng([5, k])
+        x, _ = initial_state(plain, rng)
+        xs.append(x)
+        trajs.append(actions.sample_drop(x, tmpl, rng)[0])
+    x0, traj = np.stack(xs), GripperTrajectory.stack(trajs)
+    a, b = plain.run(x0, traj), profiled.run(x0, traj)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.frames, b.frames)
+    assert profiled.profiled_frames == int(b.frames.sum()) and profiled.profiled_rebuilds == int(b.rebuilds.sum())
+    assert profiled.cycles.min() >= 0 and profiled.cycles[SECTIONS.index("constraints")] > 0
+    assert (plain.cycles == 0).all()
+    with pytest.raises(ValueError, match="profile=True"):
+        plain.profile_summary()
+    profiled.reset_profile()
+    assert profiled.profiled_frames == 0 and (profiled.cycles == 0).all()
 
 
 def test_bench_model_reports_each_config(monkeypatch):

@@ -234,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     b_gen.add_argument("--image-size", type=int, default=224)
     b_gen.add_argument("--device", default="cpu")
     b_gen.add_argument("--breakdown", action="store_true",
-                       help="also split one kernel frame into constraints, contacts and candidate rebuilds")
+                       help="also split each tier's kernel time into the parts of a frame (processor cycles: list checks, "
+                            "rebuilds, constraints, contacts, ...)")
     b_gen.add_argument("--no-one-lane", action="store_true",
                        help="skip the same tiers run one cloth per lane (the lanes' speed-up)")
     b_gen.add_argument("--no-profile-batches", action="store_true",

@@ -12,63 +12,34 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from trtm_bench.cloth import actions
-from trtm_bench.cloth.params import StepParams
+from trtm_bench.cloth._kernels import SECTIONS
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import get_template
-from trtm_bench.cloth.tiers import TIERS, initial_state, simulate_tier
-from trtm_bench.cloth.trajectory import GripperTrajectory
+from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.data.generate import sample_seed
 from trtm_bench.render.raster import TopView, height_map
 
 
-def frame_breakdown(template: str = "template_square", cloths: int = 8, seed: int = 0) -> dict[str, float]:
-    """Where one frame of the compiled kernel goes, on one core: ms per frame of a fold programme.
+def frame_breakdown(template: str = "template_square", samples: int = 16, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Where the kernel's time goes in each tier: the share of processor cycles per part of a frame.
 
-    Four runs of the same `cloths` fold programmes (full settle, no early stop): with and without
-    self-collision, at 1 and at the default substeps. Without self-collision the frame is the
-    constraint sweeps (and the per-vertex integration); the self-collision part c(s) = n(s) * t_build
-    + s * t_contact, with n(s) the measured rebuilds per frame, is solved for the cost of one rebuild
-    and of one substep's contact resolution.
+    Each tier's first `samples` seeds of the dataset run as `simulate_tier` runs them (early stops and
+    redraws included), on a simulator that counts the cycles of each part (`ClothSimulator(profile=True)`;
+    the same results as without). Per tier: one share per part of `SECTIONS` (summing to 1), the
+    candidate-list rebuilds per cloth frame, the frames, and the thread-milliseconds per cloth frame.
     """
-    tmpl = get_template(template)
-    base = ClothSimulator(tmpl)
-    xs, trajs = [], []
-    for k in range(cloths):
-        rng = np.random.default_rng([seed, k])
-        x, _ = initial_state(base, rng)
-        traj, _ = actions.sample_fold(x, tmpl, rng, thickness=base.params.thickness)
-        xs.append(x)
-        trajs.append(traj)
-    x0, traj = np.stack(xs), GripperTrajectory.stack(trajs)
-    sub = base.step.substeps
-    ms, builds = {}, {}
+    sim = ClothSimulator(get_template(template), profile=True)
+    simulate_tier(sim, "drag", [sample_seed(seed, "drag", 0)])  # compiled outside the counts
     threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        for collide in (True, False):
-            for s in (1, sub):
-                sim = ClothSimulator(tmpl, step=StepParams(substeps=s, self_collision=collide), settle_dist=0.0)
-                sim.run(x0[:1], GripperTrajectory.stack(trajs[:1]))  # compiled outside the timing
-                start = time.perf_counter()
-                res = sim.run(x0, traj)
-                ms[(collide, s)] = 1000 * (time.perf_counter() - start) / res.frames.sum()
-                if collide:
-                    builds[s] = float(res.rebuilds.sum() / res.frames.sum())
-    finally:
-        numba.set_num_threads(threads)
-    c1 = ms[(True, 1)] - ms[(False, 1)]
-    c_full = ms[(True, sub)] - ms[(False, sub)]
-    det = builds[1] * sub - builds[sub]
-    if sub > 1 and abs(det) > 1e-9:
-        t_build = (c1 * sub - c_full) / det
-        t_contact = c1 - builds[1] * t_build
-    else:
-        t_build, t_contact = c1 / max(builds[1], 1e-9), 0.0
-    build_ms = builds[sub] * t_build
-    return {"frame_ms": float(ms[(True, sub)]), "constraints_ms": float(ms[(False, sub)]), "contacts_ms": float(sub * t_contact),
-            "rebuild_ms": float(build_ms), "rebuilds_per_frame": builds[sub], "ms_per_rebuild": float(t_build),
-            "substeps": sub, "cloths": cloths}
+    out = {}
+    for tier in TIERS:
+        sim.reset_profile()
+        start = time.perf_counter()
+        simulate_tier(sim, tier, [sample_seed(seed, tier, i) for i in range(samples)])
+        wall = time.perf_counter() - start
+        out[tier] = sim.profile_summary()
+        out[tier]["thread_ms_per_frame"] = 1000 * wall * min(threads, samples) / max(sim.profiled_frames, 1)
+    return out
 
 
 def _tier_rate(sim: ClothSimulator, tier: str, samples: int, batch: int) -> tuple[dict[str, float], np.ndarray]:
@@ -121,7 +92,7 @@ def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224
     rate = len(TIERS) / sum(1.0 / t["samples_per_s"] for t in out["tiers"].values())
     out["samples_per_s_all_tiers"] = rate
     if breakdown and device == "cpu":
-        out["frame_breakdown_one_core"] = frame_breakdown(template)
+        out["frame_breakdown"] = frame_breakdown(template)
     if Path(params_file).exists():
         with open(params_file) as fh:
             profiles = (yaml.safe_load(fh) or {}).get("profiles", {})
@@ -150,9 +121,7 @@ def format_table(report: dict[str, Any]) -> str:
         lines.append(f"profile {name} at its batch {run['batch']}: {rates} samples/s")
     for name, hours in report.get("projected_hours", {}).items():
         lines.append(f"profile {name}: {hours:.2f} h projected on this machine")
-    if "frame_breakdown_one_core" in report:
-        b = report["frame_breakdown_one_core"]
-        lines.append(f"one fold frame on one core: {b['frame_ms']:.3f} ms = constraints {b['constraints_ms']:.3f} + "
-                     f"contacts {b['contacts_ms']:.3f} + candidate rebuilds {b['rebuild_ms']:.3f} "
-                     f"({b['rebuilds_per_frame']:.2f} rebuilds a frame)")
+    for tier, b in report.get("frame_breakdown", {}).items():
+        parts = ", ".join(f"{name} {100 * b[name]:.0f}%" for name in SECTIONS)
+        lines.append(f"{tier} frame ({b['thread_ms_per_frame']:.2f} thread-ms, {b['rebuilds_per_frame']:.2f} rebuilds): {parts}")
     return "\n".join(lines)

@@ -16,12 +16,28 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
 from numba import njit, prange
+from numba.core import types
+from numba.extending import intrinsic
 
 # Status codes per cloth.
 STATUS_OK = 0
 STATUS_NONFINITE = 1
 STATUS_EXPLODED = 2
+
+# Parts of a frame timed by `run_batch(..., profile=True)`, in the order of its `cycles` columns; "other"
+# is the rest of the kernel (grasps and releases, lanes taking new cloths, the rest test).
+SECTIONS = ("list_check", "rebuild", "integrate", "constraints", "grippers", "contacts", "table", "per_frame", "other")
+
+
+@intrinsic
+def _cycles(typingctx):
+    """The processor's cycle counter (LLVM's readcyclecounter: the TSC on x86; 0 where there is none)."""
+    def codegen(context, builder, signature, args):
+        fn = builder.module.declare_intrinsic("llvm.readcyclecounter", fnty=ir.FunctionType(ir.IntType(64), []))
+        return builder.call(fn, [])
+    return types.int64(), codegen
 
 
 @njit(inline="always", error_model="numpy")
@@ -627,6 +643,13 @@ def _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain):
                     strain[l] = max(strain[l], abs(e / dy - 1.0))
 
 
+@njit(inline="always", error_model="numpy")
+def _lap(cycles, k, since):
+    now = _cycles()
+    cycles[k] += now - since
+    return now
+
+
 @njit(cache=True, error_model="numpy")
 def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                faces, vert_tris, stitches, seam_vertex,
@@ -634,9 +657,11 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
                table_z, self_collision, settle_dist, settle_window, strain_limit,
-               out_frames, out_status, out_contacts, out_builds):
+               out_frames, out_status, out_contacts, out_builds, profile, cycles):
     """Simulate the cloths `members` of the batch, `n_l` at a time in lanes; a lane whose cloth has
-    finished takes the next one, so lanes stay busy while cloths end at different frames."""
+    finished takes the next one, so lanes stay busy while cloths end at different frames.
+    `profile`: add the processor cycles spent in each part of `SECTIONS` to `cycles`."""
+    lap = _cycles() if profile else 0
     n_v = x_all.shape[1]
     n_g = grip_pos.shape[1]
     n_k = grip_verts.shape[2]
@@ -766,7 +791,11 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                     held[l, g] = False
                     for i in range(n_v):
                         lra_limit[g, i, l] = np.inf
+        if profile:
+            lap = _lap(cycles, 8, lap)
         _vertex_normals(x, normals, layers, rows, cols)
+        if profile:
+            lap = _lap(cycles, 7, lap)
         for s in range(substeps):
             if self_collision:
                 # Verlet list: pairs within thickness + skin stay the only possible contacts
@@ -781,6 +810,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                     if cloth[l] < 0:
                         continue
                     if n_builds[l] == 0 or math.sqrt(moved2[l]) + vmax_prev[l] * h > 0.5 * skin[l]:
+                        if profile:
+                            lap = _lap(cycles, 0, lap)
                         # The skin follows the fastest vertex: six frames of its motion plus 3 mm, up to the margin.
                         skin[l] = min(margin, max(1e-3, 6.0 * vmax_prev[l] * frame_dt + 3e-3))
                         radius_vt = thickness + skin[l]
@@ -799,8 +830,14 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                         since_build[l] = 0.0
                         n_builds[l] += 1
                         contacts[l] = max(contacts[l], n_cand[l])
+                        if profile:
+                            lap = _lap(cycles, 1, lap)
+                if profile:
+                    lap = _lap(cycles, 0, lap)
             frac = (s + 1.0) / substeps
             _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity)
+            if profile:
+                lap = _lap(cycles, 2, lap)
             for l in range(n_l):
                 b = cloth[l]
                 if b < 0:
@@ -815,8 +852,12 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                 for d in range(3):
                                     p = (1.0 - frac) * grip_pos[b, g, f0, d] + frac * grip_pos[b, g, f, d]
                                     x[vi, d, l] = p + offsets[l, g, k, d]
+            if profile:
+                lap = _lap(cycles, 4, lap)
             _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
                                a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
+            if profile:
+                lap = _lap(cycles, 3, lap)
             for g in range(n_g):
                 any_held = False
                 for l in range(n_l):
@@ -828,6 +869,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                             anchor[g, d, l] = x[a, d, l]
                 if any_held:
                     _long_range_attach(x, inv_w, lra_limit[g], anchor[g])
+            if profile:
+                lap = _lap(cycles, 4, lap)
             if self_collision:
                 # Per-vertex displacements for the contacts' pair test (relative to the centre found at
                 # this substep's list check, reset to 0 by a rebuild; any common point bounds approach).
@@ -843,11 +886,17 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                     # In place on the lane (a copy to vertex-major order measured no faster).
                     _resolve_contacts(x[:, :, l], xprev[:, :, l], inv_w[:, l], faces, cand_v[l], cand_t[l],
                                       cand_side[l], cand_dist[l], n_cand[l], reach, thickness, self_friction, disp[l])
+            if profile:
+                lap = _lap(cycles, 5, lap)
             _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h)
+            if profile:
+                lap = _lap(cycles, 6, lap)
         if internal_damping > 0.0:
             _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
         # Health and rest, once a frame.
         _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain)
+        if profile:
+            lap = _lap(cycles, 7, lap)
         for l in range(n_l):
             b = cloth[l]
             if b < 0:
@@ -919,13 +968,15 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
               damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
               table_z, self_collision, settle_dist, settle_window, strain_limit,
-              n_groups, lanes, out_frames, out_status, out_contacts, out_builds):
+              n_groups, lanes, out_frames, out_status, out_contacts, out_builds, profile, cycles):
     """Simulate every cloth of the batch through its gripper programme, in place.
 
     The batch is dealt to `n_groups` groups (one per thread), each run `lanes` cloths at a time.
     Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
     grip_verts `[B, G, K]`; out_frames, out_status, out_contacts, out_builds `[B]` (out_builds: how
-    often the self-collision candidate list was rebuilt).
+    often the self-collision candidate list was rebuilt). `profile`: add each thread's processor cycles
+    per part of the frame (`SECTIONS`) to `cycles [n_groups, len(SECTIONS)]` (int64); the results do not
+    depend on it.
     """
     n_batch = x_all.shape[0]
     h = frame_dt / substeps
@@ -944,4 +995,4 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                    settle_frames, frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                    damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
                    table_z, self_collision, settle_dist, settle_window, strain_limit,
-                   out_frames, out_status, out_contacts, out_builds)
+                   out_frames, out_status, out_contacts, out_builds, profile, cycles[grp])

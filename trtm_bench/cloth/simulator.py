@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import platform
 from dataclasses import dataclass
 
 import numba
@@ -93,11 +94,14 @@ class ClothSimulator:
         lanes: how many cloths one thread of the compiled kernel advances together (SIMD over
             cloths); results do not depend on it. 8 (one 512-bit vector of doubles) measured as fast
             as 16 on drag and drop and faster on fold here (`trtm-bench bench generate`).
+        profile: count the compiled kernel's processor cycles per part of a frame (`_kernels.SECTIONS`)
+            over every run, with the frames and list rebuilds they covered (`profile_summary`); the
+            results do not depend on it (x86 processors only).
     """
 
     def __init__(self, template: ClothTemplate, params: ClothParams | None = None,
                  step: StepParams | None = None, device: str = "cpu", backend: str = "auto", settle_dist: float = 0.0005,
-                 settle_window: int = 24, strain_limit: float = 0.5, lanes: int = 8) -> None:
+                 settle_window: int = 24, strain_limit: float = 0.5, lanes: int = 8, profile: bool = False) -> None:
         self.template = template
         self.params = params or ClothParams()
         self.step = step or StepParams()
@@ -113,6 +117,10 @@ class ClothSimulator:
         if int(lanes) != lanes or lanes < 1:
             raise ValueError(f"lanes: expected an integer >= 1, got {lanes!r}")
         self.lanes = int(lanes)
+        if profile and platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686"):
+            raise ValueError(f"profile: counts the x86 cycle counter, not available on {platform.machine()!r}")
+        self.profile = bool(profile)
+        self.reset_profile()
         self.masses = lumped_masses(template, self.params)
         self.inv_mass = 1.0 / self.masses
         self.vert_tris = vertex_triangles(template)
@@ -125,6 +133,23 @@ class ClothSimulator:
         other = copy.copy(self)
         other.strain_limit = float(strain_limit)
         return other
+
+    def reset_profile(self) -> None:
+        """Zero the cycle counts of `profile`."""
+        self.cycles = np.zeros(len(_kernels.SECTIONS), dtype=np.int64)
+        self.profiled_frames = 0
+        self.profiled_rebuilds = 0
+
+    def profile_summary(self) -> dict[str, float]:
+        """Share of the kernel's cycles per part of a frame since the last reset, with the list
+        rebuilds per cloth frame (a simulator made with `profile=True`)."""
+        if not self.profile:
+            raise ValueError("profile_summary: this simulator was made without profile=True")
+        total = max(int(self.cycles.sum()), 1)
+        out = {name: float(c) / total for name, c in zip(_kernels.SECTIONS, self.cycles)}
+        out["rebuilds_per_frame"] = self.profiled_rebuilds / max(self.profiled_frames, 1)
+        out["frames"] = float(self.profiled_frames)
+        return out
 
     # --- derived stiffness --------------------------------------------------------------------
     def spring_constants(self) -> dict[str, float]:
@@ -176,6 +201,8 @@ class ClothSimulator:
         k = self.spring_constants()
         dx, dy = t.spacing
         # One group of cloths per thread; within a group, a lane whose cloth ends takes the next.
+        n_groups = min(b, numba.get_num_threads())
+        cycles = np.zeros((n_groups, len(_kernels.SECTIONS)), dtype=np.int64)
         with numba.parallel_chunksize(1):
             _kernels.run_batch(
                 x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
@@ -186,5 +213,9 @@ class ClothSimulator:
                 p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
                 p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
                 bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
-                min(b, numba.get_num_threads()), self.lanes, frames, status, contacts, builds)
+                n_groups, self.lanes, frames, status, contacts, builds, self.profile, cycles)
+        if self.profile:
+            self.cycles += cycles.sum(axis=0)
+            self.profiled_frames += int(frames.sum())
+            self.profiled_rebuilds += int(builds.sum())
         return SimResult(x, v, frames, status, contacts, builds)
