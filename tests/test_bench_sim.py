@@ -1,12 +1,17 @@
 from __future__ import annotations
 
 import json
+import platform
 
 import numpy as np
 import pytest
 
 from trtm_bench.bench.sim import format_table, run_bench
 from trtm_bench.cli import main
+
+# The kernel profile reads the x86 cycle counter (ClothSimulator refuses profile=True elsewhere).
+x86_only = pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686"),
+                              reason="the kernel profile counts x86 cycles")
 
 
 def test_bench_sim_reports_ours_per_batch(small_square):
@@ -53,6 +58,7 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     assert flat["projected_hours"]["paper"] == 3 * 400 / flat["samples_per_s_all_tiers"] / 3600
 
 
+@x86_only
 def test_frame_breakdown_splits_a_frame_into_its_parts():
     from trtm_bench.bench.generate import format_table, frame_breakdown
     from trtm_bench.cloth._kernels import SECTIONS
@@ -67,6 +73,7 @@ def test_frame_breakdown_splits_a_frame_into_its_parts():
                                            "frame_breakdown": b})
 
 
+@x86_only
 def test_profiled_kernel_gives_the_same_results_and_counts_cycles():
     from trtm_bench.cloth import actions
     from trtm_bench.cloth._kernels import SECTIONS
