@@ -1,17 +1,15 @@
 from __future__ import annotations
 
 import json
-import platform
 
 import numpy as np
 import pytest
 
 from trtm_bench.bench.sim import format_table, run_bench
 from trtm_bench.cli import main
+from trtm_bench.cloth.simulator import CAN_PROFILE
 
-# The kernel profile reads the x86 cycle counter (ClothSimulator refuses profile=True elsewhere).
-x86_only = pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686"),
-                              reason="the kernel profile counts x86 cycles")
+x86_only = pytest.mark.skipif(not CAN_PROFILE, reason="the kernel profile counts x86 cycles")
 
 
 def test_bench_sim_reports_ours_per_batch(small_square):

@@ -30,6 +30,9 @@ from trtm_bench.cloth.trajectory import GripperTrajectory
 
 log = logging.getLogger(__name__)
 
+# The kernel profile reads the x86 cycle counter (LLVM's readcyclecounter); elsewhere it is refused.
+CAN_PROFILE = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+
 STATUS_NAMES = {_kernels.STATUS_OK: "ok", _kernels.STATUS_NONFINITE: "non-finite",
                 _kernels.STATUS_EXPLODED: "exploded"}
 
@@ -117,8 +120,10 @@ class ClothSimulator:
         if int(lanes) != lanes or lanes < 1:
             raise ValueError(f"lanes: expected an integer >= 1, got {lanes!r}")
         self.lanes = int(lanes)
-        if profile and platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686"):
+        if profile and not CAN_PROFILE:
             raise ValueError(f"profile: counts the x86 cycle counter, not available on {platform.machine()!r}")
+        if profile and self.backend != "kernel":
+            raise ValueError(f"profile: counts the compiled CPU kernel's cycles, not the {self.backend!r} backend's")
         self.profile = bool(profile)
         self.reset_profile()
         self.masses = lumped_masses(template, self.params)
