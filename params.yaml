@@ -4,16 +4,17 @@ base:
   seed: 0
 
 profiles:
-  # count/shard_size/batch: samples per tier; model/epochs/train_batch: the GNN (lr/lr_decay_every, where
+  # count/shard_size/batch: samples per tier (batch: cloths simulated together; the bytes do not depend on it,
+  # and one batch a shard keeps the kernel's lanes busiest); model/epochs/train_batch: the GNN (lr/lr_decay_every, where
   # given, override the train section's); eval_limit: samples per evaluated source (null: all);
   # tune_steps/tune_epochs: tuning by optimising / by training (Table 2)
   smoke: {count: 30, shard_size: 15, batch: 15, model: tiny, epochs: 2, train_batch: 8, eval_limit: 4,
           tune_steps: 5, tune_epochs: 1}
   # cpu: 14 epochs of 5.4k training samples fit the 2 h training budget of 2 cores (11.6 samples/s, bench model);
   # a short schedule wants a larger step than the authors' 200-epoch one, decayed x0.1 after 10 epochs
-  cpu: {count: 2000, shard_size: 250, batch: 32, model: cpu, epochs: 14, train_batch: 32, lr: 1.0e-3,
+  cpu: {count: 2000, shard_size: 250, batch: 250, model: cpu, epochs: 14, train_batch: 32, lr: 1.0e-3,
         lr_decay_every: 10, eval_limit: null, tune_steps: 100, tune_epochs: 10}
-  paper: {count: 40000, shard_size: 500, batch: 128, model: paper, epochs: 200, train_batch: 32,
+  paper: {count: 40000, shard_size: 500, batch: 500, model: paper, epochs: 200, train_batch: 32,
           eval_limit: null, tune_steps: 100, tune_epochs: 10}
 
 generate:

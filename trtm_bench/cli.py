@@ -229,7 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     b_sim.set_defaults(func=cmd_bench_sim)
     b_gen = bench_sub.add_parser("generate", help="dataset samples/s per tier, render ms, projected hours")
     b_gen.add_argument("--json", help="write the full report here")
-    b_gen.add_argument("--batch", type=int, default=32, help="cloths simulated together (the cpu profile's)")
+    b_gen.add_argument("--batch", type=int, default=32,
+                       help="cloths simulated together (a profile of params.yaml with a larger batch is also "
+                            "measured at its own)")
     b_gen.add_argument("--samples", type=int, default=None, help="samples per tier (default: one batch)")
     b_gen.add_argument("--image-size", type=int, default=224)
     b_gen.add_argument("--device", default="cpu")

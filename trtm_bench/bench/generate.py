@@ -63,9 +63,10 @@ def run_bench(batch: int = 32, samples: int | None = None, image_size: int = 224
 
     `one_lane`: also run each tier with one cloth per lane (`ClothSimulator(lanes=1)`: no SIMD over
     cloths, each thread advancing one cloth at a time), in the same run, for the lanes' speed-up.
-    `profile_batches`: a profile of `params_file` whose batch is larger than `batch` (the paper's 128)
+    `profile_batches`: a profile of `params_file` whose batch is larger than `batch` (the paper's 500)
     is also measured at its own batch (one batch per tier) and projected from that rate: a larger
-    batch keeps the lanes and threads busier to the end of each programme stage.
+    batch keeps the lanes and threads busier to the end of each programme stage (the profiles' batch is
+    their shard size).
     """
     tmpl = get_template(template)
     sim = ClothSimulator(tmpl, device=device)
