@@ -4,9 +4,9 @@ base:
   seed: 0
 
 profiles:
-  # count/shard_size/batch: samples per tier (batch: cloths simulated together; the bytes do not depend on it,
-  # and one batch a shard keeps the kernel's lanes busiest); model/epochs/train_batch: the GNN (lr/lr_decay_every, where
-  # given, override the train section's); eval_limit: samples per evaluated source (null: all);
+  # count/shard_size/batch: samples per tier (batch: cloths simulated together; the bytes do not depend
+  # on it, and one batch a shard keeps the kernel's lanes busiest); model/epochs/train_batch: the GNN
+  # (lr/lr_decay_every, where given, override the train section's); eval_limit: samples per evaluated source (null: all);
   # tune_steps/tune_epochs: tuning by optimising / by training (Table 2)
   smoke: {count: 30, shard_size: 15, batch: 15, model: tiny, epochs: 2, train_batch: 8, eval_limit: 4,
           tune_steps: 5, tune_epochs: 1}
