@@ -30,7 +30,9 @@ def test_rest_state_is_exact(small_square):
                               settle_frames=120)
     r = sim.run(x0, empty)
     assert r.ok.all()
-    assert np.abs(r.vertices - x0).max() < 1e-9
+    # The compiled kernel keeps its lanes in float32: the rest state stays exactly where it was rounded.
+    ref = x0.astype(np.float32) if sim.backend == "kernel" else x0
+    assert np.abs(r.vertices - ref).max() < 1e-9
     assert np.abs(r.velocities).max() < 1e-6
 
 

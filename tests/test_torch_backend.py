@@ -19,7 +19,9 @@ def test_torch_path_matches_kernel_without_contact(small_square, device):
     kernel = ClothSimulator(small_square, step=step).run(ep.initial_vertices[None], ep.trajectory)
     sliced = ClothSimulator(small_square, step=step, device=device, backend="torch").run(
         ep.initial_vertices[None], ep.trajectory)
-    tol = 1e-9 if device == "cpu" else 1e-3  # float64 on the CPU, float32 on CUDA
+    # The kernel's lanes are float32; the torch path is float64 on the CPU and float32 on CUDA, where the
+    # two round differently: the same solver to float32's precision over a 0.6 s drop (7.5e-5 m seen on the CPU).
+    tol = 5e-4 if device == "cpu" else 1e-3
     assert np.abs(kernel.vertices - sliced.vertices).max() < tol
     assert (kernel.frames == sliced.frames).all() and (kernel.status == sliced.status).all()
 

@@ -9,6 +9,10 @@ thing. See `simulator.py` for why XPBD.
 Layout: each thread runs a group of cloths in lanes, `x[V, 3, L]`, so that the constraint sweeps,
 which are the same for every cloth, run over the lanes as SIMD; contacts, whose candidates differ
 per cloth, are resolved lane by lane. A lane computes bit for bit what one cloth alone computes.
+
+Precision: the lane state is float32, as on the torch path's GPUs, and the SIMD sweeps (constraints,
+normals, integration, table, velocity smoothing, long-range attachments) compute in float32, twice the
+lanes of a float64 vector; contacts, candidate lists and the health pass compute in float64 from it.
 """
 
 from __future__ import annotations
@@ -29,6 +33,15 @@ STATUS_EXPLODED = 2
 # Parts of a frame timed by `run_batch(..., profile=True)`, in the order of its `cycles` columns; "other"
 # is the rest of the kernel (grasps and releases, lanes taking new cloths, the rest test).
 SECTIONS = ("list_check", "rebuild", "integrate", "constraints", "grippers", "contacts", "table", "per_frame", "other")
+
+
+# float32 constants of the lane sweeps (a float64 literal would turn their arithmetic float64).
+_ZERO = np.float32(0.0)
+_ONE = np.float32(1.0)
+_TWO = np.float32(2.0)
+_FOUR = np.float32(4.0)
+_EPS_LENGTH = np.float32(1e-12)
+_EPS_NORMAL = np.float32(1e-20)
 
 
 @intrinsic
@@ -353,11 +366,11 @@ def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
         dx2 = x[i, 2, l] - x[j, 2, l]
         length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
         wsum = inv_w[i, l] + inv_w[j, l]
-        skip = length < 1e-12 or wsum == 0.0
+        skip = length < _EPS_LENGTH or wsum == _ZERO
         lam = -(length - rest) / (wsum + alpha_t)
-        s = lam / (1.0 if skip else length)
+        s = lam / (_ONE if skip else length)
         if skip:
-            s = 0.0
+            s = _ZERO
         _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
 
 
@@ -365,14 +378,14 @@ def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
 def _bend_lanes(x, inv_w, a, b, c, alpha_t, n_l):
     # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
     for l in range(n_l):
-        denom = inv_w[a, l] + 4.0 * inv_w[b, l] + inv_w[c, l] + alpha_t
-        skip = denom == 0.0
-        den = 1.0 if skip else denom
-        wa = 0.0 if skip else inv_w[a, l]
-        wb = 0.0 if skip else 2.0 * inv_w[b, l]
-        wc = 0.0 if skip else inv_w[c, l]
+        denom = inv_w[a, l] + _FOUR * inv_w[b, l] + inv_w[c, l] + alpha_t
+        skip = denom == _ZERO
+        den = _ONE if skip else denom
+        wa = _ZERO if skip else inv_w[a, l]
+        wb = _ZERO if skip else _TWO * inv_w[b, l]
+        wc = _ZERO if skip else inv_w[c, l]
         for k in range(3):
-            lam = -(x[a, k, l] - 2.0 * x[b, k, l] + x[c, k, l]) / den
+            lam = -(x[a, k, l] - _TWO * x[b, k, l] + x[c, k, l]) / den
             x[a, k, l] += wa * lam
             x[b, k, l] -= wb * lam
             x[c, k, l] += wc * lam
@@ -389,10 +402,10 @@ def _min_distance_lanes(x, inv_w, i, j, dmin, n_l):
         l2 = dx0 * dx0 + dx1 * dx1 + dx2 * dx2
         length = math.sqrt(l2)
         wsum = inv_w[i, l] + inv_w[j, l]
-        skip = l2 >= dmin * dmin or length < 1e-12 or wsum == 0.0
-        s = (dmin - length) / (1.0 if skip else wsum * length)
+        skip = l2 >= dmin * dmin or length < _EPS_LENGTH or wsum == _ZERO
+        s = (dmin - length) / (_ONE if skip else wsum * length)
         if skip:
-            s = 0.0
+            s = _ZERO
         _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
 
 
@@ -469,11 +482,11 @@ def _vertex_normals(x, normals, layers, rows, cols):
                     vx = x[p, 0, l] - x[q, 0, l]; vy = x[p, 1, l] - x[q, 1, l]; vz = x[p, 2, l] - x[q, 2, l]
                     nx = uy * vz - uz * vy; ny = uz * vx - ux * vz; nz = ux * vy - uy * vx
                     ln = math.sqrt(nx * nx + ny * ny + nz * nz)
-                    flat = not (ln > 1e-20)
-                    d = 1.0 if flat else ln
-                    normals[i, 0, l] = 0.0 if flat else nx / d
-                    normals[i, 1, l] = 0.0 if flat else ny / d
-                    normals[i, 2, l] = 1.0 if flat else nz / d
+                    flat = not (ln > _EPS_NORMAL)
+                    d = _ONE if flat else ln
+                    normals[i, 0, l] = _ZERO if flat else nx / d
+                    normals[i, 1, l] = _ZERO if flat else ny / d
+                    normals[i, 2, l] = _ONE if flat else nz / d
 
 
 @njit(error_model="numpy")
@@ -488,9 +501,10 @@ def _smooth_velocities(vel, tmp, inv_w, layers, rows, cols, zeta):
             for c in range(cols):
                 i = lay * n_grid + r * cols + c
                 n = (1 if c > 0 else 0) + (1 if c < cols - 1 else 0) + (1 if r > 0 else 0) + (1 if r < rows - 1 else 0)
+                nf = np.float32(n)
                 for k in range(3):
                     for l in range(n_l):
-                        s = 0.0
+                        s = _ZERO
                         if c > 0:
                             s += vel[i - 1, k, l]
                         if c < cols - 1:
@@ -500,7 +514,7 @@ def _smooth_velocities(vel, tmp, inv_w, layers, rows, cols, zeta):
                         if r < rows - 1:
                             s += vel[i + cols, k, l]
                         v = vel[i, k, l]
-                        tmp[i, k, l] = v + zeta * (s / n - v) if inv_w[i, l] > 0.0 else v
+                        tmp[i, k, l] = v + zeta * (s / nf - v) if inv_w[i, l] > _ZERO else v
     vel[:, :, :] = tmp
 
 
@@ -517,11 +531,11 @@ def _long_range_attach(x, inv_w, limit, anchor):
             d0 = x[i, 0, l] - anchor[0, l]; d1 = x[i, 1, l] - anchor[1, l]; d2 = x[i, 2, l] - anchor[2, l]
             l2 = d0 * d0 + d1 * d1 + d2 * d2
             lim = limit[i, l]
-            pull = inv_w[i, l] != 0.0 and l2 > lim * lim and l2 > 0.0
+            pull = inv_w[i, l] != _ZERO and l2 > lim * lim and l2 > _ZERO
             length = math.sqrt(l2)
-            s = (lim - length) / (length if pull else 1.0)
+            s = (lim - length) / (length if pull else _ONE)
             if not pull:
-                s = 0.0
+                s = _ZERO
             x[i, 0, l] += s * d0; x[i, 1, l] += s * d1; x[i, 2, l] += s * d2
 
 
@@ -529,16 +543,16 @@ def _long_range_attach(x, inv_w, limit, anchor):
 def _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity):
     # Predict positions: normal air drag, isotropic damping and gravity on the free vertices.
     n_l = x.shape[2]
-    keep = 1.0 - damping * h
+    keep = _ONE - damping * h
     for i in range(x.shape[0]):
         for l in range(n_l):
             xprev[i, 0, l] = x[i, 0, l]; xprev[i, 1, l] = x[i, 1, l]; xprev[i, 2, l] = x[i, 2, l]
-            free = inv_w[i, l] > 0.0
+            free = inv_w[i, l] > _ZERO
             v0 = vel[i, 0, l]; v1 = vel[i, 1, l]; v2 = vel[i, 2, l]
             n0 = normals[i, 0, l]; n1 = normals[i, 1, l]; n2 = normals[i, 2, l]
             vn = v0 * n0 + v1 * n1 + v2 * n2
             # Quadratic drag on the normal velocity, capped so it never reverses it.
-            cut = min(1.0, drag_factor * abs(vn) * h)
+            cut = min(_ONE, drag_factor * abs(vn) * h)
             w0 = (v0 - cut * vn * n0) * keep
             w1 = (v1 - cut * vn * n1) * keep
             w2 = ((v2 - cut * vn * n2) - gravity * h) * keep
@@ -558,14 +572,14 @@ def _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h):
     for i in range(x.shape[0]):
         for l in range(n_l):
             z = x[i, 2, l]
-            hit = z < floor_z and inv_w[i, l] > 0.0
+            hit = z < floor_z and inv_w[i, l] > _ZERO
             pen = floor_z - z
             t0 = x[i, 0, l] - xprev[i, 0, l]; t1 = x[i, 1, l] - xprev[i, 1, l]
             tl = math.sqrt(t0 * t0 + t1 * t1)
-            slide = hit and tl > 0.0
-            f = 1.0 if tl < friction * pen else friction * pen / (tl if slide else 1.0)
+            slide = hit and tl > _ZERO
+            f = _ONE if tl < friction * pen else friction * pen / (tl if slide else _ONE)
             if not slide:
-                f = 0.0
+                f = _ZERO
             x[i, 2, l] = floor_z if hit else z
             x[i, 0, l] -= f * t0; x[i, 1, l] -= f * t1
             for d in range(3):
@@ -673,6 +687,13 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     edge_max = 1.1 * dd
     n_grid = rows * cols
     floor_z = table_z + 0.5 * thickness
+    # The lane sweeps' scalars in float32 (the lane state's precision).
+    f32 = np.float32
+    dx32 = f32(dx); dy32 = f32(dy); dd32 = f32(dd); gap32 = f32(gap); thickness32 = f32(thickness)
+    a_stretch32 = f32(a_stretch); a_shear32 = f32(a_shear); a_bend_w32 = f32(a_bend_w); a_bend_f32 = f32(a_bend_f)
+    a_stitch32 = f32(a_stitch); h32 = f32(h); drag32 = f32(drag_factor); damping32 = f32(damping)
+    gravity32 = f32(gravity); floor32 = f32(floor_z); friction32 = f32(friction); inv_h32 = f32(inv_h)
+    zeta32 = f32(min(1.0, internal_damping * frame_dt))
     max_cand = 64 * n_v
     n_buckets = 1
     while n_buckets < 4 * n_v:
@@ -686,16 +707,16 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
         g_row[i] = (i % n_grid) // cols
         g_col[i] = i % cols
     # Lane state.
-    x = np.zeros((n_v, 3, n_l))
-    vel = np.zeros((n_v, 3, n_l))
-    xprev = np.zeros((n_v, 3, n_l))
-    x_check = np.zeros((n_v, 3, n_l))
-    x_build = np.zeros((n_v, 3, n_l))
-    vel_tmp = np.zeros((n_v, 3, n_l))
-    normals = np.zeros((n_v, 3, n_l))
-    inv_w = np.zeros((n_v, n_l))
-    lra_limit = np.full((n_g, n_v, n_l), np.inf)
-    anchor = np.zeros((n_g, 3, n_l))
+    x = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    vel = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    xprev = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    x_check = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    x_build = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    vel_tmp = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    normals = np.zeros((n_v, 3, n_l), dtype=np.float32)
+    inv_w = np.zeros((n_v, n_l), dtype=np.float32)
+    lra_limit = np.full((n_g, n_v, n_l), np.inf, dtype=np.float32)
+    anchor = np.zeros((n_g, 3, n_l), dtype=np.float32)
     offsets = np.zeros((n_l, n_g, n_k, 3))
     held = np.zeros((n_l, n_g), dtype=np.bool_)
     cand_v = np.empty((n_l, max_cand), dtype=np.int64)
@@ -835,7 +856,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                 if profile:
                     lap = _lap(cycles, 0, lap)
             frac = (s + 1.0) / substeps
-            _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity)
+            _integrate(x, xprev, vel, normals, inv_w, h32, drag32, damping32, gravity32)
             if profile:
                 lap = _lap(cycles, 2, lap)
             for l in range(n_l):
@@ -854,8 +875,8 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                     x[vi, d, l] = p + offsets[l, g, k, d]
             if profile:
                 lap = _lap(cycles, 4, lap)
-            _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                               a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, thickness)
+            _solve_constraints(x, inv_w, layers, rows, cols, dx32, dy32, dd32, a_stretch32, a_shear32,
+                               a_bend_w32, a_bend_f32, stitches, a_stitch32, gap32, thickness32)
             if profile:
                 lap = _lap(cycles, 3, lap)
             for g in range(n_g):
@@ -888,11 +909,11 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                       cand_side[l], cand_dist[l], n_cand[l], reach, thickness, self_friction, disp[l])
             if profile:
                 lap = _lap(cycles, 5, lap)
-            _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h)
+            _table_and_velocities(x, xprev, vel, inv_w, floor32, friction32, inv_h32)
             if profile:
                 lap = _lap(cycles, 6, lap)
         if internal_damping > 0.0:
-            _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, min(1.0, internal_damping * frame_dt))
+            _smooth_velocities(vel, vel_tmp, inv_w, layers, rows, cols, zeta32)
         # Health and rest, once a frame.
         _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain)
         if profile:
