@@ -17,13 +17,23 @@ stages:
         - data/synthetic/${item}:
             persist: true
   look:
+    # a few samples as a PNG grid; the cloths' shape statistics beside the authors' Blender samples
     cmd: python stages/look.py
     deps:
       - stages/look.py
       - trtm_bench/report/dataset.py
+      - trtm_bench/manip/metrics.py
       - data/synthetic/drag
       - data/synthetic/fold
       - data/synthetic/drop
+    params:
+      - evaluate.release
+    outs:
+      - reports/dataset_stats.md:
+          cache: false
+    metrics:
+      - reports/dataset_stats.json:
+          cache: false
     plots:
       - reports/dataset_samples.png:
           cache: false

@@ -13,6 +13,17 @@ def test_generate_command(tmp_path, capsys):
     assert (out / "manifest.json").exists()
 
 
+def test_stats_command_writes_json_and_markdown(tmp_path, capsys):
+    out = tmp_path / "set" / "drop"
+    assert main(["generate", "--tier", "drop", "--count", "2", "--out", str(out), "--shard-size", "2",
+                 "--template", "smaller_square"]) == 0
+    capsys.readouterr()
+    assert main(["stats", str(tmp_path / "set"), "--json", str(tmp_path / "s.json"), "--md", str(tmp_path / "s.md")]) == 0
+    assert "| drop | 2 |" in capsys.readouterr().out
+    assert (tmp_path / "s.md").read_text().startswith("| source | n |")
+    assert '"drop"' in (tmp_path / "s.json").read_text()
+
+
 def test_bad_arguments_are_refused(tmp_path):
     with pytest.raises(SystemExit):
         main(["generate", "--tier", "drop", "--count", "2", "--out", str(tmp_path), "--shard", "3/2"])

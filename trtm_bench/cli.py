@@ -78,6 +78,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stats(args: argparse.Namespace) -> int:
+    from trtm_bench.report.dataset import dataset_statistics, statistics_markdown, write_statistics
+
+    if args.json:
+        stats = write_statistics(args.src, args.json, args.md, release=args.release, split=args.split)
+    else:
+        stats = dataset_statistics(args.src, release=args.release, split=args.split)
+    print(statistics_markdown(stats), end="")
+    return 0
+
+
 def cmd_bench_model(args: argparse.Namespace) -> int:
     return _bench(args, "model", configs=args.configs, batches=args.batch, reps=args.reps, device=args.device)
 
@@ -160,6 +171,15 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--ray-address", default=None)
     gen.add_argument("--ray-workers", type=int, default=None, help="CPUs of a local Ray (default: all)")
     gen.set_defaults(func=cmd_generate)
+
+    st = sub.add_parser("stats", help="shape statistics of a generated set (coverage, heights, edge strain), "
+                                      "beside the authors' Blender samples")
+    st.add_argument("src", help="a generated tier folder or a folder of tiers")
+    st.add_argument("--release", default=None, help="the authors' release folder (its template_square/simu/SPLIT)")
+    st.add_argument("--split", default="test")
+    st.add_argument("--json", default=None, help="write the statistics here (and --md as markdown)")
+    st.add_argument("--md", default=None)
+    st.set_defaults(func=cmd_stats)
 
     exp = sub.add_parser("export", help="write generated samples in another layout")
     exp.add_argument("--format", choices=("trtm",), default="trtm", help="trtm: the authors' release layout")
