@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from trtm_bench.cloth.health import edge_strain
 from trtm_bench.cloth.templates import ClothTemplate, get_template
@@ -105,7 +106,8 @@ def _tier_vertices(root: Path) -> tuple[dict[str, np.ndarray], ClothTemplate]:
         if template is not None and name != template.name:
             raise ValueError(f"{folder}: cloths of {name}, the other tiers under {root} of {template.name}")
         template = template or get_template(name)
-        out[tier] = np.stack([ds[i][schema.VERTICES].numpy() for i in range(len(ds))]) if len(ds) else \
+        rows = tqdm(range(len(ds)), desc=f"stats {tier}", unit="sample", leave=False, disable=len(ds) < 1000)
+        out[tier] = np.stack([ds[i][schema.VERTICES].numpy() for i in rows]) if len(ds) else \
             np.zeros((0, template.n_vertices, 3))
     return out, template
 
