@@ -79,12 +79,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_stats(args: argparse.Namespace) -> int:
-    from trtm_bench.report.dataset import dataset_statistics, statistics_markdown, write_statistics
+    from trtm_bench.report.dataset import statistics_markdown, write_statistics
 
-    if args.json:
-        stats = write_statistics(args.src, args.json, args.md, release=args.release, split=args.split)
-    else:
-        stats = dataset_statistics(args.src, release=args.release, split=args.split)
+    stats = write_statistics(args.src, args.json, args.md, release=args.release, split=args.split)
     print(statistics_markdown(stats), end="")
     return 0
 
@@ -177,8 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("src", help="a generated tier folder or a folder of tiers")
     st.add_argument("--release", default=None, help="the authors' release folder (its template_square/simu/SPLIT)")
     st.add_argument("--split", default="test")
-    st.add_argument("--json", default=None, help="write the statistics here (and --md as markdown)")
-    st.add_argument("--md", default=None)
+    st.add_argument("--json", default=None, help="also write the statistics here as JSON")
+    st.add_argument("--md", default=None, help="also write the table here as markdown")
     st.set_defaults(func=cmd_stats)
 
     exp = sub.add_parser("export", help="write generated samples in another layout")

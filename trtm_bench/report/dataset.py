@@ -167,13 +167,14 @@ def statistics_markdown(stats: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_statistics(root: str | Path, out_json: str | Path, out_md: str | Path | None = None,
+def write_statistics(root: str | Path, out_json: str | Path | None = None, out_md: str | Path | None = None,
                      release: str | Path | None = None, split: str = "test") -> dict[str, Any]:
-    """`dataset_statistics` written atomically as JSON (and markdown); returns it."""
+    """`dataset_statistics` written atomically as JSON and / or markdown (where given); returns it."""
     from trtm_bench.io import atomic_write_bytes
 
     stats = dataset_statistics(root, release, split)
-    atomic_write_bytes(out_json, (json.dumps(stats, indent=2) + "\n").encode())
+    if out_json is not None:
+        atomic_write_bytes(out_json, (json.dumps(stats, indent=2) + "\n").encode())
     if out_md is not None:
         atomic_write_bytes(out_md, statistics_markdown(stats).encode())
     return stats
