@@ -10,6 +10,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from trtm_bench.errors import InputError
+
 
 def hash_files(h: "hashlib._Hash", entries: list[Path], root: Path | None = None) -> "hashlib._Hash":
     """Feed `h` each file's path (relative to `root` if given, posix) and the sha256 of its bytes;
@@ -66,7 +68,7 @@ def load_torch(path: str | Path, kind: str, version: int) -> dict[str, Any]:
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise ValueError(f"{path}: not a readable {kind} checkpoint ({exc})") from exc
+        raise InputError(f"{path}: not a readable {kind} checkpoint ({exc})") from exc
     if not isinstance(ck, dict) or ck.get("kind") != kind or ck.get("version") != version:
-        raise ValueError(f"{path}: field kind/version: expected a {kind} checkpoint of version {version}")
+        raise InputError(f"{path}: field kind/version: expected a {kind} checkpoint of version {version}")
     return ck

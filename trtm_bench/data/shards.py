@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from trtm_bench.data import schema
+from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_bytes, atomic_write_json
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A dataset file is missing, corrupt or not what the reader expects."""
 
 

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trtm_bench.errors import InputError
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RRD_MAGIC = b"RRF2"
 # RRD stream framing (rerun 0.2x-0.4x): 4-byte FourCC + 4-byte version + 4-byte options, then
@@ -36,7 +38,7 @@ _RRD_MSG_HEADER = 16
 _RRD_KIND_END = 0
 
 
-class EpisodeFileError(ValueError):
+class EpisodeFileError(InputError):
     """An episode file that is not what it should be (wrong format, unreadable records)."""
 
 

@@ -35,6 +35,7 @@ from trtm_bench.cloth import actions
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.trajectory import GripperTrajectory
+from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_json
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.metrics import TARGETS, cloth_coverage, silhouette_similarity
@@ -65,7 +66,7 @@ def action_simulator(sim: ClothSimulator) -> ClothSimulator:
     return sim.with_strain_limit(ACTION_STRAIN_LIMIT)
 
 
-class QueryingError(ValueError):
+class QueryingError(InputError):
     """A querying-list file is unreadable or not what was expected."""
 
 

@@ -21,6 +21,7 @@ from tqdm import tqdm
 from trtm_bench.cloth.templates import square
 from trtm_bench.data import schema
 from trtm_bench.data.loaders import collate, load_dataset
+from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from trtm_bench.model.gnn import GNNConfig, TemplateGNN
 from trtm_bench.model.losses import keypoint_loss, vertex_loss
@@ -67,7 +68,7 @@ def train_config_from_params(params: dict[str, Any]) -> TrainConfig:
                        augment=bool(tr["augment"]), noise=tr.get("noise"))
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A checkpoint file is unreadable, truncated or from another model config."""
 
 

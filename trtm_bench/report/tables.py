@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from trtm_bench.errors import InputError
 from trtm_bench.eval.bootstrap import bootstrap_paired_difference
 from trtm_bench.eval.evaluate import RESULT_SCHEMA, RESULT_VERSION, SOURCES
 from trtm_bench.eval.metrics import METRICS, UNITS
@@ -66,7 +67,7 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 REFERENCE_VARIANT = "synthetic_trained"
 
 
-class ResultError(ValueError):
+class ResultError(InputError):
     """An evaluation result file is unreadable or not an evaluation result."""
 
 
