@@ -324,3 +324,25 @@ def test_results_do_not_depend_on_lanes_or_threads(small_square, template):
 def test_lanes_must_be_a_positive_integer(small_square):
     with pytest.raises(ValueError, match="lanes"):
         ClothSimulator(small_square, lanes=0)
+
+
+@pytest.mark.parametrize("backend", ["kernel", "torch"])
+def test_a_cloth_started_inside_the_table_rises_to_it_and_stays(small_square, backend):
+    # 5 mm inside: thickness 10 mm puts the surface 5 mm above the table, the cloth starts on the table.
+    p = ClothParams(thickness=0.010)
+    sim = ClothSimulator(small_square, p, backend=backend)
+    floor = p.table_height + 0.5 * p.thickness
+    x = sim.rest_state(1, height=floor - 0.005)
+    v = np.zeros_like(x)
+    empty = GripperTrajectory(np.zeros((1, 0, 0, 3)), np.zeros((1, 0, 0), bool), np.zeros((1, 0, 1), np.int64),
+                              settle_frames=4)
+    highest = []
+    for _ in range(12):  # 48 frames, 4 at a time, each end state checked
+        r = sim.run(x, empty, velocities=v)
+        assert r.ok.all()
+        x, v = r.vertices, r.velocities
+        highest.append(float(x[..., 2].max()))
+    # Lifted by its penetration, not thrown: never above the surface, at rest on it.
+    assert max(highest) <= floor + 1e-6, highest
+    assert float(x[..., 2].min()) >= floor - 1e-6
+    assert np.abs(v).max() < 1e-3

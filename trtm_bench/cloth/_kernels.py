@@ -567,7 +567,10 @@ def _integrate(x, xprev, vel, normals, inv_w, h, drag_factor, damping, gravity):
 @njit(error_model="numpy")
 def _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h):
     # Table: push out of the plane, Coulomb friction on the tangential displacement; then the
-    # velocities from the positions.
+    # velocities from the positions. A vertex that began the substep inside the table (a cloth
+    # started below half its thickness) is lifted to the surface without gaining speed from the lift:
+    # its previous height counts as the surface, as a position-based solver moves the previous
+    # position with a depenetration.
     n_l = x.shape[2]
     for i in range(x.shape[0]):
         for l in range(n_l):
@@ -582,8 +585,11 @@ def _table_and_velocities(x, xprev, vel, inv_w, floor_z, friction, inv_h):
                 f = _ZERO
             x[i, 2, l] = floor_z if hit else z
             x[i, 0, l] -= f * t0; x[i, 1, l] -= f * t1
-            for d in range(3):
-                vel[i, d, l] = (x[i, d, l] - xprev[i, d, l]) * inv_h
+            z0 = xprev[i, 2, l]
+            z0 = floor_z if hit and z0 < floor_z else z0
+            vel[i, 0, l] = (x[i, 0, l] - xprev[i, 0, l]) * inv_h
+            vel[i, 1, l] = (x[i, 1, l] - xprev[i, 1, l]) * inv_h
+            vel[i, 2, l] = (x[i, 2, l] - z0) * inv_h
 
 
 @njit(error_model="numpy")

@@ -270,7 +270,9 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
             f = torch.where(tl < p.friction * pen, torch.ones_like(tl), p.friction * pen / tl.clamp_min(1e-30))
             f = torch.where(below & (tl > 0), f, torch.zeros_like(f))
             x[..., :2] = x[..., :2] - f[..., None] * tang
-            vel = (x - xprev) / h
+            # A vertex that began the substep inside the table is lifted without gaining speed.
+            z0 = torch.where(below & (xprev[..., 2] < floor_z), torch.full_like(pen, floor_z), xprev[..., 2])
+            vel = torch.cat([x[..., :2] - xprev[..., :2], (x[..., 2] - z0)[..., None]], dim=-1) / h
         if p.internal_damping > 0:
             vel = _smooth_velocities(vel.view(B, L, R, C, 3), w.view(B, L, R, C),
                                      min(1.0, p.internal_damping * st.frame_dt)).reshape(B, V, 3)
