@@ -5,9 +5,13 @@ stages:
       cmd: python stages/generate.py --tier ${item}
       deps:
         - stages/generate.py
+        - trtm_bench/__init__.py
         - trtm_bench/cloth
-        - trtm_bench/render
         - trtm_bench/data
+        - trtm_bench/errors.py
+        - trtm_bench/gap
+        - trtm_bench/io.py
+        - trtm_bench/render
       params:
         - base
         - profiles
@@ -21,8 +25,16 @@ stages:
     cmd: python stages/look.py
     deps:
       - stages/look.py
-      - trtm_bench/report/dataset.py
+      - trtm_bench/__init__.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/manip/__init__.py
       - trtm_bench/manip/metrics.py
+      - trtm_bench/render
+      - trtm_bench/report/__init__.py
+      - trtm_bench/report/dataset.py
       - data/synthetic/drag
       - data/synthetic/fold
       - data/synthetic/drop
@@ -41,8 +53,15 @@ stages:
     cmd: python stages/train.py
     deps:
       - stages/train.py
-      - trtm_bench/model
+      - trtm_bench/__init__.py
+      - trtm_bench/bench/__init__.py
       - trtm_bench/bench/model.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/model
+      - trtm_bench/render
       - data/synthetic/drag
       - data/synthetic/fold
       - data/synthetic/drop
@@ -68,8 +87,12 @@ stages:
     cmd: python stages/import_real.py
     deps:
       - stages/import_real.py
-      - trtm_bench/data/labels.py
-      - trtm_bench/data/markers.py
+      - trtm_bench/__init__.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/render
     params:
       - import_real
     outs:
@@ -84,8 +107,14 @@ stages:
       cmd: python stages/evaluate.py --variant ${key}
       deps:
         - stages/evaluate.py
+        - trtm_bench/__init__.py
+        - trtm_bench/cloth
+        - trtm_bench/data
+        - trtm_bench/errors.py
         - trtm_bench/eval
+        - trtm_bench/io.py
         - trtm_bench/model
+        - trtm_bench/render
         - ${item.checkpoint}
         - data/synthetic/drag
         - data/synthetic/fold
@@ -104,8 +133,15 @@ stages:
       cmd: python stages/ablation.py ${item}
       deps:
         - stages/ablation.py
-        - trtm_bench/model
+        - trtm_bench/__init__.py
+        - trtm_bench/bench
+        - trtm_bench/cloth
+        - trtm_bench/data
+        - trtm_bench/errors.py
         - trtm_bench/eval
+        - trtm_bench/io.py
+        - trtm_bench/model
+        - trtm_bench/render
         - data/models/reconstruction
         - data/synthetic/drag
         - data/synthetic/fold
@@ -125,6 +161,15 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
+      - trtm_bench/__init__.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/eval
+      - trtm_bench/io.py
+      - trtm_bench/model
+      - trtm_bench/render
+      - trtm_bench/report/__init__.py
       - trtm_bench/report/tables.py
       - data/eval/synthetic_trained.json
       - data/eval/no_attention.json
@@ -152,8 +197,12 @@ stages:
     # the trials' gripper programmes through the dual-arm model: reach, joint limits, collisions
     cmd: trtm-bench robot check --trials ${robot.check_trials} --seed ${robot.seed} --json reports/robot_check.json --summary reports/robot_check_summary.json
     deps:
+      - trtm_bench/__init__.py
+      - trtm_bench/cli.py
+      - trtm_bench/cloth
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
       - trtm_bench/robot
-      - trtm_bench/cloth/actions.py
     params:
       - robot
     outs:
@@ -167,12 +216,16 @@ stages:
     cmd: python stages/querying.py
     deps:
       - stages/querying.py
-      - trtm_bench/manip/querying.py
-      - trtm_bench/manip/groups.py
-      - trtm_bench/manip/metrics.py
-      - trtm_bench/robot/trajectory.py
-      - trtm_bench/robot/yumi.py
+      - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/log
+      - trtm_bench/manip
+      - trtm_bench/model
+      - trtm_bench/render
+      - trtm_bench/robot
     params:
       - base
       - manip
@@ -184,11 +237,17 @@ stages:
     cmd: python stages/trials.py
     deps:
       - stages/trials.py
-      - trtm_bench/manip
+      - trtm_bench/__init__.py
       - trtm_bench/cloth
-      - trtm_bench/render
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
       - trtm_bench/log
+      - trtm_bench/manip
+      - trtm_bench/model
+      - trtm_bench/render
       - trtm_bench/robot
+      - trtm_bench/sources.py
       - data/manip/querying.json
       - data/models/reconstruction
     params:
@@ -203,6 +262,10 @@ stages:
     cmd: python stages/fig5.py
     deps:
       - stages/fig5.py
+      - trtm_bench/__init__.py
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/manip/__init__.py
       - trtm_bench/manip/fig5.py
       - data/trials
     metrics:
@@ -219,8 +282,12 @@ stages:
     cmd: python stages/gap.py
     deps:
       - stages/gap.py
-      - trtm_bench/gap
+      - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/gap
+      - trtm_bench/io.py
       - trtm_bench/render
     params:
       - base
@@ -248,12 +315,16 @@ stages:
     cmd: python stages/gap_downstream.py
     deps:
       - stages/gap_downstream.py
-      - trtm_bench/gap
-      - trtm_bench/model
-      - trtm_bench/eval
+      - trtm_bench/__init__.py
+      - trtm_bench/bench
       - trtm_bench/cloth
-      - trtm_bench/render
       - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/eval
+      - trtm_bench/gap
+      - trtm_bench/io.py
+      - trtm_bench/model
+      - trtm_bench/render
       - reports/gap/extension.yaml
       - data/models/reconstruction
     params:

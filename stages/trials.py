@@ -23,16 +23,24 @@ from pathlib import Path
 from trtm_bench.io import atomic_write_json, hash_files
 from trtm_bench.manip.cli import main as trial_main
 from trtm_bench.manip.cli import stage_params
+from trtm_bench.sources import reached_files
 
 log = logging.getLogger("stages.trials")
-# What the trials' results depend on besides the params (the code deps of the stage in dvc.yaml).
-CODE = ("stages/trials.py", "trtm_bench/manip", "trtm_bench/cloth", "trtm_bench/render", "trtm_bench/log",
-        "trtm_bench/robot")
+ROOT = Path(__file__).resolve().parents[1]  # the project: stages/ and trtm_bench/
+
+
+def code_files() -> list[str]:
+    """What the trials' results depend on besides the params: this script and every toolkit module
+    it reaches through its imports (the stage's code deps in dvc.yaml cover the same)."""
+    return [str(f) for f in reached_files([Path(__file__).resolve()], ROOT)]
 
 
 def fingerprint(params: dict, inputs: list[Path]) -> str:
-    """sha256 over the code (`CODE`), the input files that exist and the params without the counts."""
-    h = hash_files(hashlib.sha256(), [Path(e) for e in CODE] + [f for f in inputs if f.is_file()])
+    """sha256 over the code (`code_files`), the input files that exist and the params without the counts."""
+    h = hash_files(hashlib.sha256(), [ROOT / e for e in code_files()], ROOT)
+    for f in inputs:
+        if f.is_file():
+            h.update(hashlib.sha256(f.read_bytes()).digest())
     kept = {k: v for k, v in params.items() if k not in ("count", "counts")}
     h.update(json.dumps(kept, sort_keys=True, default=str).encode())
     return h.hexdigest()
@@ -53,7 +61,7 @@ def start_or_resume(out: Path, models: Path, print_: str) -> None:
             for child in d.iterdir():
                 shutil.rmtree(child) if child.is_dir() else child.unlink()
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(record, {"fingerprint": print_, "code": list(CODE)})
+    atomic_write_json(record, {"fingerprint": print_, "code": code_files()})
 
 
 def run(argv: list[str]) -> None:
