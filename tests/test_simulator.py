@@ -346,3 +346,29 @@ def test_a_cloth_started_inside_the_table_rises_to_it_and_stays(small_square, ba
     assert max(highest) <= floor + 1e-6, highest
     assert float(x[..., 2].min()) >= floor - 1e-6
     assert np.abs(v).max() < 1e-3
+
+
+def test_compression_ratio_lets_a_squeezed_cloth_shorten(small_square):
+    # A flat cloth whose columns close in on the left one (0 to 1 m/s across it): symmetric springs
+    # of 2e4 N/m hold the edges' lengths; a compliant compression (1e-3 of it) lets them shorten.
+    cols = small_square.cols
+    shortest = {}
+    for ratio in (1.0, 1e-3):
+        sim = ClothSimulator(small_square, ClothParams(compression_ratio=ratio))
+        x0 = sim.rest_state(1)
+        v0 = np.zeros_like(x0)
+        v0[0, :, 0] = -np.tile(np.linspace(0.0, 1.0, cols), small_square.rows)
+        empty = GripperTrajectory(np.zeros((1, 0, 0, 3)), np.zeros((1, 0, 0), bool), np.zeros((1, 0, 1), np.int64),
+                                  settle_frames=2)
+        r = sim.run(x0, empty, velocities=v0)
+        assert r.ok.all()
+        shortest[ratio] = float(edge_strain(r.vertices, small_square).min())
+    assert shortest[1.0] > -0.005, shortest
+    assert shortest[1e-3] < -0.01, shortest
+
+
+def test_compression_ratio_one_is_the_symmetric_spring(small_square):
+    with pytest.raises(ValueError, match="compression_ratio"):
+        ClothParams(compression_ratio=0.0)
+    sim = ClothSimulator(small_square)
+    assert sim.spring_constants()["compress"] == sim.spring_constants()["stretch"]

@@ -375,6 +375,26 @@ def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
 
 
 @njit(inline="always", error_model="numpy")
+def _spring_lanes(x, inv_w, i, j, rest, alpha_t, alpha_c, n_l):
+    # A structural spring: compliance alpha_t when stretched, alpha_c when shorter than rest (a cloth
+    # that buckles below the grid's resolution shortens under compression; alpha_c == alpha_t is the
+    # symmetric spring, the same arithmetic as `_distance_lanes`).
+    for l in range(n_l):
+        dx0 = x[i, 0, l] - x[j, 0, l]
+        dx1 = x[i, 1, l] - x[j, 1, l]
+        dx2 = x[i, 2, l] - x[j, 2, l]
+        length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+        wsum = inv_w[i, l] + inv_w[j, l]
+        skip = length < _EPS_LENGTH or wsum == _ZERO
+        alpha = alpha_c if length < rest else alpha_t
+        lam = -(length - rest) / (wsum + alpha)
+        s = lam / (_ONE if skip else length)
+        if skip:
+            s = _ZERO
+        _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
+
+
+@njit(inline="always", error_model="numpy")
 def _bend_lanes(x, inv_w, a, b, c, alpha_t, n_l):
     # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
     for l in range(n_l):
@@ -411,7 +431,7 @@ def _min_distance_lanes(x, inv_w, i, j, dmin, n_l):
 
 @njit(error_model="numpy")
 def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                       a_stretch, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
+                       a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
     n_l = x.shape[2]
     n_grid = rows * cols
     for lay in range(layers):
@@ -421,12 +441,12 @@ def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
             for r in range(rows):
                 for c in range(colour, cols - 1, 2):
                     i = base + r * cols + c
-                    _distance_lanes(x, inv_w, i, i + 1, dx, a_stretch, n_l)
+                    _spring_lanes(x, inv_w, i, i + 1, dx, a_stretch, a_compress, n_l)
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
                 for c in range(cols):
                     i = base + r * cols + c
-                    _distance_lanes(x, inv_w, i, i + cols, dy, a_stretch, n_l)
+                    _spring_lanes(x, inv_w, i, i + cols, dy, a_stretch, a_compress, n_l)
         # Shear springs, both diagonals (two colours each, by row parity).
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
@@ -631,7 +651,8 @@ def _displacements(x, x_build, centre, disp):
 
 @njit(error_model="numpy")
 def _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain):
-    # Per lane: all state finite, the largest squared speed and the largest structural strain.
+    # Per lane: all state finite, the largest squared speed and the largest structural stretch (an
+    # edge shorter than rest is compressed, never exploded).
     n_l = x.shape[2]
     n_grid = rows * cols
     for l in range(n_l):
@@ -652,7 +673,7 @@ def _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain):
                 for l in range(n_l):
                     e = math.sqrt((x[i, 0, l] - x[i + 1, 0, l]) ** 2 + (x[i, 1, l] - x[i + 1, 1, l]) ** 2
                                   + (x[i, 2, l] - x[i + 1, 2, l]) ** 2)
-                    strain[l] = max(strain[l], abs(e / dx - 1.0))
+                    strain[l] = max(strain[l], e / dx - 1.0)
         for r in range(rows - 1):
             for c in range(cols):
                 i = lay * n_grid + r * cols + c
@@ -660,7 +681,7 @@ def _frame_health(x, vel, layers, rows, cols, dx, dy, finite, vmax2, strain):
                 for l in range(n_l):
                     e = math.sqrt((x[i, 0, l] - x[j, 0, l]) ** 2 + (x[i, 1, l] - x[j, 1, l]) ** 2
                                   + (x[i, 2, l] - x[j, 2, l]) ** 2)
-                    strain[l] = max(strain[l], abs(e / dy - 1.0))
+                    strain[l] = max(strain[l], e / dy - 1.0)
 
 
 @njit(inline="always", error_model="numpy")
@@ -674,7 +695,7 @@ def _lap(cycles, k, since):
 def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                faces, vert_tris, stitches, seam_vertex,
                grip_pos, grip_active, grip_verts, prog_len, settle_frames,
-               frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
+               frame_dt, substeps, a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
                table_z, self_collision, settle_dist, settle_window, strain_limit,
                out_frames, out_status, out_contacts, out_builds, profile, cycles):
@@ -696,7 +717,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     # The lane sweeps' scalars in float32 (the lane state's precision).
     f32 = np.float32
     dx32 = f32(dx); dy32 = f32(dy); dd32 = f32(dd); gap32 = f32(gap); thickness32 = f32(thickness)
-    a_stretch32 = f32(a_stretch); a_shear32 = f32(a_shear); a_bend_w32 = f32(a_bend_w); a_bend_f32 = f32(a_bend_f)
+    a_stretch32 = f32(a_stretch); a_compress32 = f32(a_compress); a_shear32 = f32(a_shear); a_bend_w32 = f32(a_bend_w); a_bend_f32 = f32(a_bend_f)
     a_stitch32 = f32(a_stitch); h32 = f32(h); drag32 = f32(drag_factor); damping32 = f32(damping)
     gravity32 = f32(gravity); floor32 = f32(floor_z); friction32 = f32(friction); inv_h32 = f32(inv_h)
     zeta32 = f32(min(1.0, internal_damping * frame_dt))
@@ -881,7 +902,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                     x[vi, d, l] = p + offsets[l, g, k, d]
             if profile:
                 lap = _lap(cycles, 4, lap)
-            _solve_constraints(x, inv_w, layers, rows, cols, dx32, dy32, dd32, a_stretch32, a_shear32,
+            _solve_constraints(x, inv_w, layers, rows, cols, dx32, dy32, dd32, a_stretch32, a_compress32, a_shear32,
                                a_bend_w32, a_bend_f32, stitches, a_stitch32, gap32, thickness32)
             if profile:
                 lap = _lap(cycles, 3, lap)
@@ -992,7 +1013,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
 def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               faces, vert_tris, stitches, seam_vertex,
               grip_pos, grip_active, grip_verts, prog_len, settle_frames,
-              frame_dt, substeps, k_stretch, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
+              frame_dt, substeps, k_stretch, k_compress, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
               damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
               table_z, self_collision, settle_dist, settle_window, strain_limit,
               n_groups, lanes, out_frames, out_status, out_contacts, out_builds, profile, cycles):
@@ -1009,6 +1030,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
     h = frame_dt / substeps
     h2 = h * h
     a_stretch = 1.0 / (k_stretch * h2)
+    a_compress = 1.0 / (k_compress * h2)
     a_shear = 1.0 / (k_shear * h2)
     a_bend_w = 1.0 / (k_bend_w * h2) if k_bend_w > 0 else 1e30
     a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
@@ -1019,7 +1041,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
             continue
         _run_group(members, min(lanes, members.shape[0]), x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                    faces, vert_tris, stitches, seam_vertex, grip_pos, grip_active, grip_verts, prog_len,
-                   settle_frames, frame_dt, substeps, a_stretch, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
+                   settle_frames, frame_dt, substeps, a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                    damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
                    table_z, self_collision, settle_dist, settle_window, strain_limit,
                    out_frames, out_status, out_contacts, out_builds, profile, cycles[grp])

@@ -27,6 +27,10 @@ class ClothParams:
     Args:
         areal_density: mass per unit area, kg/m^2 (total mass = density x rest area).
         stretch_stiffness: structural spring stiffness, N/m (per unit strain of one grid edge).
+        compression_ratio: a structural spring's stiffness while shorter than its rest length, as a
+            fraction of `stretch_stiffness` (dimensionless, > 0). 1 is a symmetric spring; below 1
+            the cloth shortens under compressive load, as woven cloth does by buckling below the
+            grid's resolution (and as Blender's cloth does with its own compression stiffness).
         shear_stiffness: diagonal spring stiffness, N/m.
         bend_rigidity_warp: bending rigidity along grid rows (x), N*m.
         bend_rigidity_weft: bending rigidity along grid columns (y), N*m.
@@ -46,6 +50,7 @@ class ClothParams:
 
     areal_density: float = 0.33
     stretch_stiffness: float = 2.0e4
+    compression_ratio: float = 1.0
     shear_stiffness: float = 2.0e2
     bend_rigidity_warp: float = 4.0e-5
     bend_rigidity_weft: float = 4.0e-5
@@ -63,7 +68,7 @@ class ClothParams:
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or value != value:
                 raise ValueError(f"ClothParams.{f.name}: expected a finite number, got {value!r}")
-        positive = ("areal_density", "stretch_stiffness", "shear_stiffness", "thickness")
+        positive = ("areal_density", "stretch_stiffness", "compression_ratio", "shear_stiffness", "thickness")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"ClothParams.{name}: expected > 0, got {getattr(self, name)!r}")

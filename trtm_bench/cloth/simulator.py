@@ -163,6 +163,7 @@ class ClothSimulator:
         dx, dy = t.spacing
         return {
             "stretch": p.stretch_stiffness,
+            "compress": p.stretch_stiffness * p.compression_ratio,
             "shear": p.shear_stiffness,
             # A stencil x_a - 2 x_b + x_c ~ l^2 kappa over a strip of width w stores 1/2 k l^4 kappa^2;
             # the continuum stores 1/2 B kappa^2 l w, so k = B w / l^3.
@@ -213,7 +214,7 @@ class ClothSimulator:
                 x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
                 t.faces, self.vert_tris, t.stitches, self.seam_vertex,
                 trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
-                s.frame_dt, int(s.substeps), k["stretch"], k["shear"], k["bend_warp"], k["bend_weft"],
+                s.frame_dt, int(s.substeps), k["stretch"], k["compress"], k["shear"], k["bend_warp"], k["bend_weft"],
                 k["stitch"], t.layer_gap,
                 p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
                 p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,

@@ -19,19 +19,24 @@ TIERS = ("drag", "fold", "drop")
 
 
 def health_reasons(result: SimResult, faces: np.ndarray, template, table_height: float = 0.0,
-                   strain_bound: float = 0.25) -> list[str]:
-    """Why each cloth of a batch is broken ("" when sound): non-finite, exploded, strained,
-    below the table, or interpenetrating (any edge through a triangle)."""
+                   strain_bound: float = 0.25, compression_bound: float = 0.75) -> list[str]:
+    """Why each cloth of a batch is broken ("" when sound): non-finite, exploded, strained (an
+    edge stretched by more than `strain_bound`, or collapsed below 1 - `compression_bound` of its
+    rest length: a cloth that shortens under compression keeps its edges above that), below the
+    table, or interpenetrating (any edge through a triangle)."""
     out = []
-    strain = np.abs(edge_strain(result.vertices, template)).max(axis=-1)
+    e = edge_strain(result.vertices, template)
+    stretch, compression = e.max(axis=-1), -e.min(axis=-1)
     for b in range(result.vertices.shape[0]):
         x = result.vertices[b]
         if result.status[b] != 0:
             out.append(STATUS_NAMES[int(result.status[b])])
         elif not np.isfinite(x).all():
             out.append("non-finite")
-        elif strain[b] > strain_bound:
-            out.append(f"strain {strain[b]:.2f} > {strain_bound}")
+        elif stretch[b] > strain_bound:
+            out.append(f"strain {stretch[b]:.2f} > {strain_bound}")
+        elif compression[b] > compression_bound:
+            out.append(f"compression {compression[b]:.2f} > {compression_bound}")
         elif x[:, 2].min() < table_height - 1e-4:
             out.append(f"below table by {table_height - x[:, 2].min():.4f} m")
         else:

@@ -17,11 +17,14 @@ import torch
 from trtm_bench.cloth.params import AIR_DENSITY_KG_M3
 
 
-def _distance(a, b, wa, wb, rest, alpha):
+def _distance(a, b, wa, wb, rest, alpha, alpha_c=None):
+    # alpha_c: the compliance while shorter than rest (None: the same as alpha, a symmetric spring).
     d = a - b
     length = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
     wsum = wa + wb
     ok = (length > 1e-12) & (wsum > 0)
+    if alpha_c is not None and alpha_c != alpha:
+        alpha = torch.where(length < rest, torch.full_like(length, alpha_c), torch.full_like(length, alpha))
     s = torch.where(ok, -(length - rest) / (wsum + alpha) / length.clamp_min(1e-12), torch.zeros_like(length))
     a.add_(wa * s * d)
     b.sub_(wb * s * d)
@@ -45,7 +48,7 @@ def _min_distance(a, b, wa, wb, dmin):
     b.sub_(wb * s * d)
 
 
-def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap=0.0):
+def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap=0.0, a_compress=None):
     """One Gauss-Seidel sweep over every spring colour, in the kernel's order, in place.
 
     Shapes: x `[B, L, R, C, 3]`, w `[B, L, R, C, 1]` inverse masses.
@@ -54,10 +57,10 @@ def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap
     dd = math.hypot(dx, dy)
     for colour in range(2):
         _distance(x[:, :, :, colour:C - 1:2], x[:, :, :, colour + 1:C:2],
-                  w[:, :, :, colour:C - 1:2], w[:, :, :, colour + 1:C:2], dx, a_stretch)
+                  w[:, :, :, colour:C - 1:2], w[:, :, :, colour + 1:C:2], dx, a_stretch, a_compress)
     for colour in range(2):
         _distance(x[:, :, colour:R - 1:2], x[:, :, colour + 1:R:2],
-                  w[:, :, colour:R - 1:2], w[:, :, colour + 1:R:2], dy, a_stretch)
+                  w[:, :, colour:R - 1:2], w[:, :, colour + 1:R:2], dy, a_stretch, a_compress)
     for colour in range(2):
         _distance(x[:, :, colour:R - 1:2, 0:C - 1], x[:, :, colour + 1:R:2, 1:C],
                   w[:, :, colour:R - 1:2, 0:C - 1], w[:, :, colour + 1:R:2, 1:C], dd, a_shear)
@@ -152,6 +155,7 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
     h = st.frame_dt / st.substeps
     h2 = h * h
     a_stretch, a_shear = 1.0 / (k["stretch"] * h2), 1.0 / (k["shear"] * h2)
+    a_compress = 1.0 / (k["compress"] * h2)
     a_bend_w = 1.0 / (k["bend_warp"] * h2) if k["bend_warp"] > 0 else 1e30
     a_bend_f = 1.0 / (k["bend_weft"] * h2) if k["bend_weft"] > 0 else 1e30
     a_stitch = 1.0 / (k["stitch"] * h2)
@@ -248,7 +252,7 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
                         x[bidx, vi] = torch.where(mm[:, None], tgt[:, g, kk], x[bidx, vi])
             xg = x.view(B, L, R, C, 3)
             wg = w.view(B, L, R, C, 1)
-            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, p.thickness)
+            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, p.thickness, a_compress)
             if stitches.shape[0]:
                 i0, i1 = stitches[:, 0], stitches[:, 1]
                 a, b = x[:, i0], x[:, i1]
