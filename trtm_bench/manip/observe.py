@@ -7,6 +7,7 @@ from the mesh in hand by the authors' rule (`render.visibility`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +24,20 @@ from trtm_bench.render.sensor import SensorNoise, make_sensor
 from trtm_bench.render.visibility import visibility
 
 MESH_SOURCES = ("gt", "re")
+# The randomness of one batch: one generator per cloth (each cloth draws from its own stream only, so
+# what it draws does not depend on the cloths beside it), or one generator the whole batch draws from.
+Streams = np.random.Generator | Sequence[np.random.Generator]
+
+
+def per_cloth(rng: Streams, n: int) -> list[np.random.Generator]:
+    """One generator per cloth of a batch of `n`: the `n` given, or the one given `n` times (then cloth
+    b draws after cloths 0..b-1 of the same call)."""
+    if isinstance(rng, np.random.Generator):
+        return [rng] * n
+    rngs = list(rng)
+    if len(rngs) != n or not all(isinstance(r, np.random.Generator) for r in rngs):
+        raise ValueError(f"expected one numpy Generator per cloth ({n}), got {len(rngs)} items")
+    return rngs
 
 
 @dataclass
@@ -47,8 +62,11 @@ class View:
 
 
 def render_observation(vertices: np.ndarray, template: ClothTemplate, image_px: int,
-                       sensor: SensorNoise | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, Registration]:
+                       sensor: SensorNoise | None, rng: Streams) -> tuple[np.ndarray, np.ndarray, Registration]:
     """The registered top-view depth image of each cloth, with sensor noise on cloth pixels.
+
+    `rng`: one generator per cloth (cloth b's noise drawn from `rng[b]` alone) or one for the batch
+    (the noise of all cloths drawn at once).
 
     Shapes: vertices `[B, V, 3]` -> depth `[B, S, S]` uint8, heights `[B, S, S]` m, batched registration.
     """
@@ -56,7 +74,13 @@ def render_observation(vertices: np.ndarray, template: ClothTemplate, image_px: 
     heights = render_heights(vertices, template.faces, reg)
     depth = depth_image(heights)
     if sensor is not None:
-        depth = np.clip(np.rint(sensor.apply(depth.astype(np.float64), rng)), 0, 255).astype(np.uint8)
+        if isinstance(rng, np.random.Generator):
+            noisy = sensor.apply(depth.astype(np.float64), rng)
+        else:
+            rngs = per_cloth(rng, len(depth))
+            noisy = np.concatenate([sensor.apply(depth[b:b + 1].astype(np.float64), rngs[b])
+                                    for b in range(len(depth))]) if len(depth) else depth.astype(np.float64)
+        depth = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     return depth, heights, reg
 
 
@@ -70,7 +94,8 @@ class GroundTruthSource:
         self.image_px = int(image_px)
         self.sensor = make_sensor(noise) if noise else None
 
-    def __call__(self, vertices: np.ndarray, rng: np.random.Generator) -> View:
+    def __call__(self, vertices: np.ndarray, rng: Streams) -> View:
+        """The view of cloths `vertices [B, V, 3]`; `rng`: the sensor noise's (see `render_observation`)."""
         depth, heights, reg = render_observation(vertices, self.template, self.image_px, self.sensor, rng)
         return View(depth, heights, reg, np.array(vertices, dtype=np.float64), visibility(vertices, self.template),
                     self.name)
@@ -108,12 +133,16 @@ class ReconstructionSource:
         model.load_state_dict(ck["model"])
         return cls(model, template, **kwargs)
 
-    def __call__(self, vertices: np.ndarray, rng: np.random.Generator) -> View:
+    def __call__(self, vertices: np.ndarray, rng: Streams) -> View:
+        """The view of cloths `vertices [B, V, 3]`; `rng`: the sensor noise's (see `render_observation`)."""
         from trtm_bench.model.infer import predict
 
         depth, heights, reg = render_observation(vertices, self.template, self.image_px, self.sensor, rng)
         images = torch.from_numpy(depth.astype(np.float32) / 255.0)[:, None]
-        pred_tu = predict(self.model, images, test_rotations=self.test_rotations, template=self.template).double().numpy()
+        # one cloth at a time: torch's CPU kernels round differently at other batch sizes, and a
+        # cloth's mesh must not depend on the cloths beside it
+        pred_tu = torch.cat([predict(self.model, images[b:b + 1], test_rotations=self.test_rotations,
+                                     template=self.template) for b in range(len(images))]).double().numpy()
         # the model predicts in the registered image-centred frame, template units
         mesh = reg.from_frame(template_units_to_metres(pred_tu, self.template))
         return View(depth, heights, reg, mesh, visibility(mesh, self.template), self.name)

@@ -10,6 +10,10 @@ Dual-arm (grasp-hang-and-flip, paper Sec. III-C/D): a policy returns two pick po
 Single-arm (drag, Sec. V-C): a policy returns one pick and one place point per cloth.
 - `DragPolicy` ("ours"): drag the visible group farthest (xy) from its canonical target to it.
 - `vcd.VCDPlanner` ("vcd"): random shooting through a learned particle dynamics model.
+
+Every policy has `choose(view, rng) -> list[Choice]`, one choice per cloth of the view; `rng` is one
+generator per cloth (a cloth's draws come from its own alone, as the trials give them) or one shared
+(`observe.per_cloth`). The policies that draw nothing ignore it.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_masks
-from trtm_bench.manip.observe import View
+from trtm_bench.manip.observe import Streams, View, per_cloth
 from trtm_bench.manip.querying import (
     MIN_PICK_SEPARATION_M,
     action_simulator,
@@ -75,7 +79,7 @@ class QueryingPolicy:
         self.target = target
         self.members = G.group_members(template)
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
         pos, vis, counts = _groups(view, self.members)
         out = []
         for b in range(len(pos)):
@@ -210,7 +214,7 @@ class RolloutQueryingPolicy:
         ref = xy if space is None else space
         return xy[shown[int(np.argmin(np.linalg.norm(ref[shown] - position[None, :2], axis=1)))]].copy()
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
         pos, vis, counts = _groups(view, self.query.members)
         owner, pairs, levels, picks, variant, kinds = [], [], [], [], [], []
         for b in range(len(pos)):
@@ -271,8 +275,10 @@ class RandomPairPolicy:
         self.members = G.group_members(template)
         self.min_separation = float(min_separation)
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One pair per cloth; `rng`: one generator per cloth (cloth b draws from `rng[b]` alone) or one shared."""
         pos, vis, _ = _groups(view, self.members)
+        rngs = per_cloth(rng, len(pos))
         out = []
         for b in range(len(pos)):
             pool = np.flatnonzero(vis[b])
@@ -281,7 +287,7 @@ class RandomPairPolicy:
             apart = pick_separated(pos[b], self.min_separation)
             pairs = [(i, j) for k, i in enumerate(pool) for j in pool[k + 1:]]
             pairs = [p for p in pairs if apart[p]] or pairs
-            i, j = (int(g) for g in np.array(pairs[rng.integers(len(pairs))])[rng.permutation(2)])
+            i, j = (int(g) for g in np.array(pairs[rngs[b].integers(len(pairs))])[rngs[b].permutation(2)])
             out.append(Choice(np.stack([pos[b, i, :2], pos[b, j, :2]]), (i, j), pos[b], vis[b],
                               {"n_visible_groups": int(vis[b].sum())}))
         return out
@@ -319,7 +325,7 @@ class DragPolicy:
         self.members = G.group_members(template)
         self.rest_xy = G.group_positions(template.vertices_rest, self.members)[:, :2]
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
         pos, vis, _ = _groups(view, self.members)
         out = []
         for b in range(len(pos)):

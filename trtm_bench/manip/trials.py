@@ -5,6 +5,13 @@ Dual-arm: up to 2 flips for the flat target, 1 for triangle and rectangle. Singl
 Trial cloths come from `cloth.tiers.simulate_tier` with seeds `TRIAL_SEED_BASE + seed + index`
 (disjoint from the generated datasets' seeds), so a trial is the same cloth for every policy.
 
+Everything random in a trial comes from its recorded seed (and its tier): the cloth, and one stream
+of its own (`trial_rng`) for the sensor noise on every observation and the policy's draws (the random
+pair, the VCD planner's samples); the robot's IK is seeded from it per action. No trial shares a
+stream with the trials beside it, so any `batch`, and any resume of a killed or shorter run, give
+the same result files byte for byte, and a trial can be rerun alone: the trial of tier t with seed
+s is trial 0 of a run with `seed = s - TRIAL_SEED_BASE` over tier t (its result differs only in `index`).
+
 With the robot (the default, `TrialSpec.robot`), every programme is carried out by the dual-arm YuMi
 (`manip.execution.RobotExecutor`): the cloth follows the gripper points the robot reaches, the joint
 trajectory is logged per step (the episode carries the URDF), dual-arm picks whose order the policy
@@ -53,6 +60,8 @@ from trtm_bench.manip.querying import action_simulator, fling_ranges, flip_progr
 log = logging.getLogger(__name__)
 
 TRIAL_SEED_BASE = 7_000_000
+# Last word of a trial's own random stream: apart from its cloth's draws (`default_rng([seed, draw])`).
+TRIAL_STREAM = 0x7472
 FLIPS = {"flat": 2, "triangle": 1, "rectangle": 1}
 DRAGS = 4
 KINDS = ("dual-arm", "single-arm")
@@ -120,6 +129,14 @@ def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: f
     means = v[rng.integers(0, len(v), size=(n_boot, len(v)))].mean(axis=1)
     a = (1.0 - level) / 2.0
     return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+
+
+def trial_rng(seed: int, tier: str) -> np.random.Generator:
+    """The random stream of the trial of `tier` whose cloth seed is `seed` (its recorded seed): the
+    sensor noise and the policy's draws, in the order the trial asks for them."""
+    if tier not in TIERS:
+        raise ValueError(f"trial tier: expected one of {TIERS}, got {tier!r}")
+    return np.random.default_rng([int(seed), TIERS.index(tier) + 1, TRIAL_STREAM])
 
 
 def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
@@ -246,17 +263,20 @@ def act(spec: TrialSpec, sim: ClothSimulator, x: np.ndarray, choices: list, flin
     return Act(traj, followed, sim.run(x, followed), reports)
 
 
-def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray, np.random.Generator], View],
-              policy, tier: str, indices: list[int], episode_dir: Path, rng: np.random.Generator,
+def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray, list[np.random.Generator]], View],
+              policy, tier: str, indices: list[int], episode_dir: Path,
               fling: actions.FlingRanges, drag: actions.PickPlaceRanges, masks: np.ndarray,
               robot=None) -> list[dict[str, Any]]:
-    """Run one batch of trials of a tier; returns one result row per trial. `robot`: an
-    `execution.RobotExecutor` that carries out the programmes (None: free-floating grippers)."""
+    """Run one batch of trials of a tier; returns one result row per trial. Each trial draws from its
+    own `trial_rng` (the source and the policy get one generator per cloth), so a row does not depend
+    on the batch. `robot`: an `execution.RobotExecutor` that carries out the programmes (None:
+    free-floating grippers)."""
     from trtm_bench.manip.execution import combine
     from trtm_bench.render.visibility import visibility
 
     template = sim.template
     seeds = [TRIAL_SEED_BASE + spec.seed + i for i in indices]
+    rngs = [trial_rng(s, tier) for s in seeds]
     crumpled = simulate_tier(sim, tier, seeds)
     x = crumpled.vertices.copy()
     rows = [{"kind": spec.kind, "policy": spec.policy, "mesh": spec.mesh, "target": spec.target, "tier": tier,
@@ -295,13 +315,13 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
         if robot is not None:
             for b in range(len(indices)):
                 logger.joints(b, robot.home)
-        view = source(x, rng)
+        view = source(x, rngs)
         score(0, view, logger)
         for step in range(1, spec.n_actions + 1):
             ik_seeds = [s * 16 + step for s in seeds]  # the robot's IK seeds of this action, per cloth
             if hasattr(policy, "ik_seeds"):
                 policy.ik_seeds = ik_seeds  # a policy that carries out candidates through the robot seeds them alike
-            choices = policy.choose(view, rng)
+            choices = policy.choose(view, rngs)
             swapped = np.zeros(len(indices), dtype=bool)
             if robot is not None and spec.kind == "dual-arm" and getattr(policy, "pick_order_free", False):
                 swapped = order_choices(choices, robot)
@@ -335,7 +355,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
                     alive[b] = False
                     rows[b]["sound"] = False
                     log.warning("trial %s/%d: the simulator broke at action %d", tier, indices[b], step)
-            view = source(x, rng)
+            view = source(x, rngs)
             score(step, view, logger)
     for b in range(len(indices)):
         rows[b].update(combine(robot_steps[b]))
@@ -422,7 +442,8 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
         spec: the trials.
         out: output folder (see the module docstring).
         source: the mesh source (`observe.GroundTruthSource` / `ReconstructionSource`).
-        policy: a policy with `choose(view, rng) -> list[Choice]` (`policies`, `value_net`, `vcd`).
+        policy: a policy with `choose(view, rngs) -> list[Choice]` (`policies`, `value_net`, `vcd`;
+            `rngs`: one generator per cloth of the view).
         sim: the simulator (a default one of the spec's template).
         fling, drag: the dual-arm and single-arm actions.
         robot: the `execution.RobotExecutor` when `spec.robot` (a default one, closed at the end, if None).
@@ -451,9 +472,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
             pending = [i for t, i in todo if t == tier]
             for start in range(0, len(pending), spec.batch):
                 indices = pending[start:start + spec.batch]
-                rng = np.random.default_rng([spec.seed, TIERS.index(tier), indices[0]])
-                rows = run_batch(spec, sim, source, policy, tier, indices, out / "episodes", rng, fling, drag, masks,
-                                 robot)
+                rows = run_batch(spec, sim, source, policy, tier, indices, out / "episodes", fling, drag, masks, robot)
                 for r in rows:
                     atomic_write_json(_result_path(out, tier, r["index"]), _finite_json(r))
                 bar.update(len(indices))

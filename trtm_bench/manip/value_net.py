@@ -29,7 +29,7 @@ from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.io import load_torch, save_torch
 from trtm_bench.manip.metrics import cloth_coverage
-from trtm_bench.manip.observe import GroundTruthSource, View
+from trtm_bench.manip.observe import GroundTruthSource, Streams, View
 from trtm_bench.manip.policies import Choice
 from trtm_bench.manip.querying import MANIP_FLING, action_simulator, flip_programmes
 
@@ -144,13 +144,23 @@ class ValueNetPolicy:
         self.model = model.eval()
         self.cfg = model.config
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def values(self, images: torch.Tensor) -> np.ndarray:
+        """The predicted value of every action: images `[B, 1, S, S]` (`network_input`) -> `[B, A, W, S, S]`.
+
+        One cloth at a time: torch's CPU kernels round differently at other batch sizes, and a cloth's
+        values must not depend on the cloths beside it.
+        """
+        a, s = self.cfg.n_angles, self.cfg.input_px
+        with torch.no_grad():
+            return torch.cat([self.model(turned_inputs(images[k:k + 1], self.cfg).flatten(0, 1))
+                              for k in range(len(images))]).view(len(images), a, len(self.cfg.widths_m), s, s).numpy()
+
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
         images = network_input(view, self.cfg)
         pixel = view.registration.pixel * view.depth_u8.shape[-1] / self.cfg.input_px
         offsets = grasp_offsets(self.cfg, pixel)
-        with torch.no_grad():
-            b, a = images.shape[0], self.cfg.n_angles
-            values = self.model(turned_inputs(images, self.cfg).flatten(0, 1)).view(b, a, *offsets.shape[1:4]).numpy()
+        b = images.shape[0]
+        values = self.values(images)
         masks = _input_mask(images)
         centres = np.asarray(view.registration.centre).reshape(-1, 2)
         out = []

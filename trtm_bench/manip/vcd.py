@@ -29,7 +29,7 @@ from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.io import load_torch, save_torch
-from trtm_bench.manip.observe import GroundTruthSource, View
+from trtm_bench.manip.observe import GroundTruthSource, Streams, View, per_cloth
 from trtm_bench.manip.policies import Choice
 from trtm_bench.manip.querying import MANIP_DRAG, action_simulator
 
@@ -148,17 +148,20 @@ class VCDPlanner:
         self.n_samples = int(n_samples)
         self.chunk = int(chunk)
 
-    def choose(self, view: View, rng: np.random.Generator) -> list[Choice]:
+    def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One pick-and-place per cloth; `rng`: one generator per cloth (cloth b's samples drawn from
+        `rng[b]` alone) or one shared."""
+        rngs = per_cloth(rng, len(view.depth_u8))
         out = []
-        for b in range(len(view.depth_u8)):
+        for b, cloth_rng in enumerate(rngs):
             pts = point_cloud(view, b, self.cfg.voxel_m)
             if len(pts) < 2:
                 c = np.asarray(view.registration.centre).reshape(-1, 2)[b]
                 out.append(Choice(np.stack([c, c]), None, info={"points": len(pts)}))
                 continue
-            picks = pts[rng.integers(len(pts), size=self.n_samples), :2]
-            ang = rng.uniform(0, 2 * np.pi, self.n_samples)
-            length = rng.uniform(self.cfg.drag_low_m, self.cfg.drag_high_m, self.n_samples)
+            picks = pts[cloth_rng.integers(len(pts), size=self.n_samples), :2]
+            ang = cloth_rng.uniform(0, 2 * np.pi, self.n_samples)
+            length = cloth_rng.uniform(self.cfg.drag_low_m, self.cfg.drag_high_m, self.n_samples)
             places = picks + length[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
             edges, rel = _graph(pts, self.cfg)
             scores = []
