@@ -1,8 +1,11 @@
-"""Trials whose results do not depend on how they were batched or resumed."""
+"""Trials whose results do not depend on how they were batched or resumed, and episode listings that
+name a damaged file and list the rest."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -129,3 +132,83 @@ def test_trials_give_the_same_result_files_at_any_batch_and_after_a_resume(tmp_p
     row = json.loads(together["00001.json"])
     alone = run(tmp_path / "alone", 1, 1, seed=row["seed"] - TRIAL_SEED_BASE)
     assert json.loads(alone["00000.json"]) == {**row, "index": 0}
+
+
+# ---------------------------------------------------------------------------------------------
+# episodes: a damaged file is named, the rest listed
+# ---------------------------------------------------------------------------------------------
+def _first_chunk(data: bytes) -> tuple[int, int, int]:
+    """(offset of the stored CRC, start, end of the compressed records) of the file's first Chunk record."""
+    offset = 8  # the magic
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], struct.unpack_from("<Q", data, offset + 1)[0]
+        if opcode == 0x06:  # Chunk: start, end time, uncompressed size (u64), crc (u32), compression, records
+            body = offset + 9
+            crc = body + 24
+            name_len = struct.unpack_from("<I", data, crc + 4)[0]
+            records = crc + 8 + name_len
+            n = struct.unpack_from("<Q", data, records)[0]
+            return crc, records + 8, records + 8 + n
+        offset += 9 + length
+    raise AssertionError("no chunk in the file")
+
+
+def _episodes(root: Path) -> None:
+    from trtm_bench.log import Episode
+
+    for name in ("a", "b"):
+        with Episode(root / "flat" / name, writers=("mcap",), metadata={"trial": name}) as ep:
+            for step in range(3):
+                ep.metrics(step, 0.1 * step, {"coverage": 0.5 + 0.1 * step})
+
+
+def _listing(root: Path, capsys, *extra: str) -> tuple[int, str, str]:
+    from trtm_bench.log.cli import register
+
+    parser = argparse.ArgumentParser(prog="trtm-bench")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["episodes", str(root), *extra])
+    code = args.func(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("damage", ["chunk data", "chunk crc", "chunk data, no footer"])
+def test_a_damaged_episode_is_named_and_the_rest_listed(tmp_path, capsys, damage):
+    from trtm_bench.log.cli import list_episodes
+
+    root = tmp_path / "trials"
+    _episodes(root)
+    bad = root / "flat" / "b.mcap"
+    data = bytearray(bad.read_bytes())
+    crc, start, end = _first_chunk(bytes(data))
+    data[crc if damage == "chunk crc" else (start + end) // 2] ^= 0xFF
+    if damage.endswith("no footer"):  # a truncated file whose whole chunk is damaged: damage, not truncation
+        data = data[:end + 1]
+    bad.write_bytes(bytes(data))
+
+    table = list_episodes(root)
+    assert table["episode"].tolist() == ["flat/a", "flat/b"]
+    assert table["status"].tolist() == ["complete", "unreadable"]
+    assert table["steps"].tolist() == [3, 0]
+    assert table["coverage"].iloc[0] == pytest.approx(0.7)
+    assert str(bad) in table["problem"].iloc[1] and "unreadable MCAP record" in table["problem"].iloc[1]
+    if damage == "chunk crc":
+        assert "crc validation failed" in table["problem"].iloc[1]
+
+    csv = tmp_path / "episodes.csv"
+    code, out, err = _listing(root, capsys, "--csv", str(csv))
+    assert code == 1  # a damaged file is an error of the listing; the rest are still listed
+    assert "flat/a" in out and "complete" in out and "0.7" in out and "flat/b" in out and "unreadable" in out
+    assert f"unreadable episode: {bad}: unreadable MCAP record" in err and "1 of 2 episodes unreadable" in err
+    assert csv.read_text().splitlines()[0] == "episode,status,steps,coverage,problem"
+
+
+def test_a_listing_of_sound_episodes_exits_0_and_the_help_says_when_it_does_not(tmp_path, capsys):
+    root = tmp_path / "trials"
+    _episodes(root)
+    code, out, err = _listing(root, capsys)
+    assert code == 0 and "unreadable" not in out and not err
+    with pytest.raises(SystemExit):
+        _listing(root, capsys, "--help")
+    assert "1 when any is unreadable" in " ".join(capsys.readouterr().out.split())

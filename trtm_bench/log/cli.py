@@ -6,7 +6,12 @@ viewer binary as its child and leaves that child running if only the launcher is
 viewer runs in a process group of its own and `stop_viewer` ends the whole group.
 
 `episodes` lists the episodes under a folder (every `*.mcap`, recursively) with their final metrics,
-read from each file's `/metrics` JSON channel.
+read from each file's `/metrics` JSON channel. A file that cannot be read (damaged bytes, a CRC
+mismatch, not an MCAP file) gets a row of its own, status "unreadable", and a line on stderr naming
+the file and what is wrong; the rest are listed as usual. The exit status is 1 when any file is
+unreadable (or there is none), so a script sees the damage; truncated episodes (no footer: a writer
+killed or still writing) are listed as "truncated" and do not count, since a run in progress always
+has some.
 """
 
 from __future__ import annotations
@@ -17,11 +22,15 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from trtm_bench.log.events import SUFFIXES
+
+# The status of a listed file that is not a readable episode.
+UNREADABLE = "unreadable"
 
 
 def episode_file(episode: str | Path, suffix: str) -> Path:
@@ -162,7 +171,9 @@ def episode_row(mcap_path: Path, root: Path) -> dict[str, Any]:
 def list_episodes(root: str | Path):
     """A pandas DataFrame, one row per `*.mcap` under `root` (sorted by name).
 
-    A file that is not a readable episode gets a row whose status says why, instead of stopping the list.
+    A file that is not a readable episode (`EpisodeFileError`, or an OS error reading it) gets a row
+    with status "unreadable", steps 0 and a `problem` column saying what is wrong (the file named),
+    instead of stopping the list.
     """
     import pandas as pd
     from tqdm import tqdm
@@ -177,9 +188,10 @@ def list_episodes(root: str | Path):
     for path in tqdm(files, desc="episodes", unit="file", disable=None):
         try:
             rows.append(episode_row(path, root))
-        except EpisodeFileError as exc:
-            rows.append({"episode": str(path.relative_to(root).with_suffix("")), "status": f"error: {exc}",
-                         "steps": 0})
+        except (EpisodeFileError, OSError) as exc:
+            problem = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+            rows.append({"episode": str(path.relative_to(root).with_suffix("")), "status": UNREADABLE,
+                         "steps": 0, "problem": problem})
     return pd.DataFrame(rows, columns=None if rows else ["episode", "status", "steps"])
 
 
@@ -192,8 +204,13 @@ def cmd_episodes(args: argparse.Namespace) -> int:
         return 1
     if args.csv:
         atomic_write_text(args.csv, table.to_csv(index=False))
+    problems = table.pop("problem").dropna().tolist() if "problem" in table else []
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}", na_rep="-"))
-    return 0
+    for problem in problems:
+        print(f"unreadable episode: {problem}", file=sys.stderr)
+    if problems:
+        print(f"{args.dir}: {len(problems)} of {len(table)} episodes unreadable", file=sys.stderr)
+    return 1 if problems else 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -204,7 +221,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     view.add_argument("--port", type=int, default=9090, help="web viewer HTTP port (with --web)")
     view.set_defaults(func=cmd_view)
 
-    eps = sub.add_parser("episodes", help="table of the episodes under a folder with their final metrics")
+    eps = sub.add_parser(
+        "episodes", help="table of the episodes under a folder with their final metrics",
+        description="List every *.mcap episode under DIR with its status (complete, truncated or unreadable), steps "
+                    "and final metrics. An unreadable file (damaged bytes, a CRC mismatch) is listed as such and named "
+                    "on stderr with what is wrong; the rest are listed as usual. Exit status: 0 when every file is "
+                    "readable (truncated episodes, e.g. of a run still writing, included), 1 when any is unreadable "
+                    "or there is none.")
     eps.add_argument("dir", help="folder searched recursively for *.mcap episodes")
-    eps.add_argument("--csv", help="also write the table as CSV here")
+    eps.add_argument("--csv", help="also write the table as CSV here (with a problem column when a file is unreadable)")
     eps.set_defaults(func=cmd_episodes)

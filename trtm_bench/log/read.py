@@ -84,9 +84,31 @@ def _mcap_complete(path: Path) -> bool:
         return fh.read() == MCAP_MAGIC
 
 
-def _mcap_records(path: Path, allow_truncated: bool) -> Iterator[Any]:
-    """Every record of the file in order (chunks opened), stopping cleanly at a truncation if allowed."""
+def _mcap_damage() -> tuple[type[BaseException], ...]:
+    """What the MCAP reader raises on damaged bytes: bad records, CRC mismatches, chunks that do not
+    decompress (zstd, lz4), strings that are not UTF-8, lengths past any sane size."""
     from mcap.exceptions import McapError
+
+    kinds: list[type[BaseException]] = [McapError, EOFError, struct.error, ValueError, OverflowError, MemoryError]
+    try:
+        import zstandard
+
+        kinds.append(zstandard.ZstdError)
+    except ImportError:
+        pass
+    kinds.append(RuntimeError)  # lz4.frame's decompression errors
+    return tuple(kinds)
+
+
+def _mcap_records(path: Path, allow_truncated: bool) -> Iterator[Any]:
+    """Every record of the file in order (chunks opened), stopping cleanly at a truncation if allowed.
+
+    In a file without its footer, a record that ends early or whose length is past any size (the
+    chunk a killed writer had open still has its placeholder length) is the truncation; anything else
+    wrong (a CRC mismatch, a chunk that does not decompress) is damage and raises `EpisodeFileError`
+    naming the file, what is wrong and where, footer or not.
+    """
+    from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
     from mcap.stream_reader import StreamReader
 
     complete = _mcap_complete(path)
@@ -98,10 +120,11 @@ def _mcap_records(path: Path, allow_truncated: bool) -> Iterator[Any]:
         reader = StreamReader(fh, validate_crcs=True)
         try:
             yield from reader.records
-        except (McapError, EOFError, struct.error) as exc:
-            if complete:
-                raise EpisodeFileError(f"{path}: unreadable MCAP record ({type(exc).__name__}: {exc})") from exc
-            # The partial chunk at the end of a truncated file: everything before it has been read.
+        except _mcap_damage() as exc:
+            if not complete and isinstance(exc, (EndOfFile, EOFError, struct.error, RecordLengthLimitExceeded)):
+                return  # the partial chunk at the end of a truncated file: everything before it has been read
+            raise EpisodeFileError(f"{path}: unreadable MCAP record ending before byte {fh.tell()} "
+                                   f"({type(exc).__name__}: {exc})") from exc
 
 
 def read_mcap(path: str | Path, *, allow_truncated: bool = False) -> McapEpisode:
@@ -180,13 +203,27 @@ def mcap_messages(path: str | Path, topic: str, *, allow_truncated: bool = False
             channels[rec.id] = rec
             seen = seen or rec.topic == topic
         elif isinstance(rec, Message):
-            ch = channels[rec.channel_id]
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                raise EpisodeFileError(f"{path}: message on channel {rec.channel_id} before its channel record")
             if ch.topic != topic:
                 continue
             if ch.message_encoding == "json":
-                yield rec.log_time, json.loads(rec.data)
+                try:
+                    msg = json.loads(rec.data)
+                except ValueError as exc:  # not UTF-8, or not JSON
+                    raise EpisodeFileError(f"{path}: topic {topic}: message at log time {rec.log_time} ns is not "
+                                           f"JSON ({exc})") from exc
+                yield rec.log_time, msg
             elif ch.message_encoding == "protobuf":
-                yield rec.log_time, decoder.decode(schemas[ch.schema_id], rec.data)
+                if ch.schema_id not in schemas:
+                    raise EpisodeFileError(f"{path}: topic {topic}: schema {ch.schema_id} missing")
+                try:
+                    msg = decoder.decode(schemas[ch.schema_id], rec.data)
+                except Exception as exc:  # protobuf's DecodeError and descriptor errors, on the file's bytes
+                    raise EpisodeFileError(f"{path}: topic {topic}: message at log time {rec.log_time} ns does not "
+                                           f"decode as {schemas[ch.schema_id].name} ({exc})") from exc
+                yield rec.log_time, msg
             else:
                 raise EpisodeFileError(f"{path}: topic {topic}: unsupported message encoding {ch.message_encoding!r}")
     if not seen:
