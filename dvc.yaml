@@ -49,6 +49,38 @@ stages:
     plots:
       - reports/dataset_samples.png:
           cache: false
+  calibration:
+    # the cloths' statistics and an energy test against each half of the authors' Blender samples
+    cmd: python stages/calibration.py
+    deps:
+      - stages/calibration.py
+      - trtm_bench/__init__.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/eval
+      - trtm_bench/gap
+      - trtm_bench/io.py
+      - trtm_bench/manip
+      - trtm_bench/model
+      - trtm_bench/render
+      - trtm_bench/report
+      - data/synthetic/drag
+      - data/synthetic/fold
+      - data/synthetic/drop
+    params:
+      - evaluate.release
+      - calibration
+    outs:
+      - data/calibration
+      - reports/calibration/calibration.md:
+          cache: false
+    metrics:
+      - reports/calibration/calibration.json:
+          cache: false
+    plots:
+      - reports/calibration/calibration_hist.png:
+          cache: false
   train:
     cmd: python stages/train.py
     deps:

@@ -50,6 +50,12 @@ evaluate:
   variants:
     synthetic_trained: {checkpoint: data/models/reconstruction/best.pt, test_aug: true}
 
+calibration:
+  # the generated set beside the authors' Blender samples (evaluate.release), on seeded halves of them
+  split: test
+  seed: 0
+  n_perm: 2000                      # permutations of the energy test
+
 ablation:
   tune_image_size: 64               # silhouette resolution of the label-free tuning losses
 
