@@ -6,7 +6,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
+import re
+import secrets
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +25,46 @@ def hash_files(h: "hashlib._Hash", entries: list[Path], root: Path | None = None
     return h
 
 
+# A temp file of an atomic write of NAME is `.NAME.XXXXXXXX.tmp` (8 characters of [a-z0-9_], as
+# `tempfile.mkstemp` names them too); a write killed before its rename leaves one behind.
+_TEMP_RANDOM = r"[a-z0-9_]{8}"
+
+
+def _create_temp(path: Path) -> tuple[int, str]:
+    # O_CREAT with 0o666, as open() creates a file: the umask (and a folder's default ACL) decide the
+    # mode, where `tempfile.mkstemp` would give 0600 whatever the umask.
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_CLOEXEC", 0)
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            return os.open(tmp, flags, 0o666), str(tmp)
+        except FileExistsError:
+            continue
+
+
+def _fsync_folder(folder: Path) -> None:
+    # Makes the rename itself durable. Best effort: Windows cannot open a folder, and some file
+    # systems refuse to fsync one.
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` so a reader sees the old file or the whole new one, never a part."""
+    """Write `data` to `path` so a reader sees the old file or the whole new one, never a part.
+
+    The file gets the mode a plain `open(path, "wb")` of a new file would give (0666 less the umask);
+    the data and then the folder entry are flushed to disk (fsync) before this returns."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -38,6 +75,25 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    _fsync_folder(path.parent)
+
+
+def atomic_temp_files(folder: str | Path, names: str, older_than_s: float = 0.0) -> list[Path]:
+    """The temp files that atomic writes (`atomic_write_bytes`) of files in `folder` whose name fully
+    matches the regular expression `names` left behind, last modified at least `older_than_s` seconds
+    ago; sorted. A write that is still running has one too: remove only the temp files of writes no
+    other process can be making."""
+    pattern = re.compile(rf"\.(?:{names})\.{_TEMP_RANDOM}\.tmp")
+    now = time.time()
+    found = []
+    for f in Path(folder).glob(".*.tmp"):
+        if pattern.fullmatch(f.name) and f.is_file() and not f.is_symlink():
+            try:
+                if now - f.stat().st_mtime >= older_than_s:
+                    found.append(f)
+            except FileNotFoundError:  # its write finished meanwhile
+                continue
+    return sorted(found)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
