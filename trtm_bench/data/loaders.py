@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ import torch
 from torch.utils.data import Dataset
 
 from trtm_bench.data import schema
-from trtm_bench.data.shards import DataError, read_shard
+from trtm_bench.data.shards import DataError, read_manifest, read_shard, sha256_file
 
 SPLITS = ("train", "val", "test", "all")
 
@@ -57,39 +56,48 @@ class ShardDataset(Dataset):
         self.cache_shards = cache_shards
         self._cache: OrderedDict[Path, dict[str, np.ndarray]] = OrderedDict()
         self._index: list[tuple[Path, int, str]] = []  # (shard path, row, tier)
-        for d in tier_dirs:
-            manifest = self._manifest(d)
+        # The manifests as read once here: every shard is checked against its entry when it is read.
+        self._manifests = [(d, read_manifest(d)) for d in tier_dirs]
+        self._expected: dict[Path, dict[str, Any]] = {}
+        self._verified: set[Path] = set()  # shards whose bytes were found to have the manifest's sha256
+        for d, manifest in self._manifests:
             for shard in manifest["shards"]:
-                rows = range(shard["count"])
-                for r in rows:
+                self._expected[d / shard["file"]] = shard
+                for r in range(shard["count"]):
                     sample = shard["first_sample"] + r
                     if split == "all" or _split_of(sample, split_seed, split_fractions) == split:
                         self._index.append((d / shard["file"], r, manifest["tier"]))
 
     def fingerprint(self) -> str:
-        """sha256 over the shards this dataset reads (tier, file and checksum of each, in order):
-        equal fingerprints, equal samples."""
+        """sha256 over the shards this dataset reads (tier, file and checksum of each, in order), each
+        checksum checked against the shard's bytes: equal fingerprints, equal samples.
+
+        A shard that no longer has the manifest's checksum raises DataError (and a shard that changes
+        later fails when it is read), so a run resuming on a fingerprint reads the data it was made
+        on. With `cache_shards=None` the shards of this split are loaded (and kept) here, so each is
+        read and hashed once; others are hashed without decoding.
+        """
+        served = {path for path, _, _ in self._index}
         h = hashlib.sha256()
-        for d in self.tier_dirs:
-            manifest = self._manifest(d)
+        for d, manifest in self._manifests:
             for shard in manifest["shards"]:
+                path = d / shard["file"]
+                if path not in self._verified:
+                    if self.cache_shards is None and path in served:
+                        self._shard(path)
+                    else:
+                        self._check_checksum(path)
                 h.update(f"{manifest['tier']}/{shard['file']}:{shard['sha256']};".encode())
         return h.hexdigest()
 
-    @staticmethod
-    def _manifest(d: Path) -> dict[str, Any]:
-        path = d / "manifest.json"
-        try:
-            manifest = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DataError(f"{path}: not valid JSON ({exc})") from exc
-        if manifest.get("schema_version") != schema.SCHEMA_VERSION:
-            raise DataError(f"{path}: schema_version {manifest.get('schema_version')!r}, "
-                            f"expected {schema.SCHEMA_VERSION}")
-        for field in ("tier", "shards"):
-            if field not in manifest:
-                raise DataError(f"{path}: missing field {field!r}")
-        return manifest
+    def _check_checksum(self, path: Path) -> None:
+        if not path.is_file():
+            raise DataError(f"{path}: shard file missing (listed in {path.parent / 'manifest.json'})")
+        digest, expected = sha256_file(path), self._expected[path]["sha256"]
+        if digest != expected:
+            raise DataError(f"{path}: field sha256 {digest[:12]}... does not match the manifest's {expected[:12]}... "
+                            "(the shard changed after the manifest was written)")
+        self._verified.add(path)
 
     def __len__(self) -> int:
         return len(self._index)
@@ -112,7 +120,8 @@ class ShardDataset(Dataset):
         if path in self._cache:
             self._cache.move_to_end(path)
             return self._cache[path]
-        arrays = read_shard(path)
+        arrays = read_shard(path, expect=self._expected[path])
+        self._verified.add(path)
         self._cache[path] = arrays
         while self.cache_shards is not None and len(self._cache) > self.cache_shards:
             self._cache.popitem(last=False)
