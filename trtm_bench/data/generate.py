@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,8 +20,9 @@ from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.data import schema
-from trtm_bench.data.shards import shard_name, verify_shard, write_manifest, write_shard
-from trtm_bench.io import hash_files
+from trtm_bench.data.shards import MANIFEST, shard_files, shard_name, verify_shard, write_manifest, write_shard
+from trtm_bench.errors import InputError
+from trtm_bench.io import atomic_temp_files, hash_files
 from trtm_bench.render.depth import depth_image, render_heights, silhouette
 from trtm_bench.render.registration import register
 from trtm_bench.render.sensor import Calibration, pixel_xy
@@ -30,6 +32,30 @@ log = logging.getLogger(__name__)
 
 # The code a shard's content comes from: the simulator, the renderer and the writer.
 GENERATOR_CODE = ("cloth", "render", "data/generate.py", "data/shards.py", "data/schema.py")
+
+# Bounds of generate's arguments: far beyond any real use (the paper's set is 120k samples in
+# shards of 500), near enough that a typo fails at once instead of filling the disk or memory.
+MAX_COUNT = 10_000_000           # samples of one tier
+MAX_SHARD_SIZE = 4096            # samples one shard holds (all in memory while it is made: ~0.2 MB each at 224 px)
+MAX_BATCH = 4096                 # cloths simulated together
+IMAGE_SIZE_RANGE = (16, 2048)    # side of the registered images, px
+MAX_SEED = 2 ** 63 - 1
+MAX_JOBS = 100_000
+# A manifest temp file this old is left from a killed write (a manifest is written in milliseconds).
+STALE_MANIFEST_TEMP_S = 60.0
+
+
+class GenerateError(InputError):
+    """An argument of `generate_tier` is of the wrong type or out of its range."""
+
+
+def _bounded_int(name: str, value: Any, low: int, high: int) -> int:
+    # bool is an int to Python, never a count to a person.
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise GenerateError(f"{name}: expected an integer in [{low}, {high}], got {value!r}")
+    if not low <= int(value) <= high:
+        raise GenerateError(f"{name}: expected an integer in [{low}, {high}], got {int(value)}")
+    return int(value)
 
 
 def generator_code_sha256() -> str:
@@ -127,6 +153,35 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
     return len(indices), rejected
 
 
+def _tidy(out: Path, tier: str, count: int, shard_size: int, n_shards: int, job_i: int, job_k: int) -> None:
+    # Before generating into `out`: remove the temp files that killed writes of this job's own files
+    # left, and the shards (with their sidecars) beyond `count` that an earlier, larger run made;
+    # both said in the log. Any other file, even one named like a shard, is left as it is.
+    own = atomic_temp_files(out, r"shard-\d{5,}\.(?:npz|json)")
+    # Shard k is written only by job k % K; the manifest by every job, so only an old temp of it is stale.
+    stale = [f for f in own if int(f.name.split(".")[1].split("-")[1]) % job_k == job_i]
+    stale += atomic_temp_files(out, re.escape(MANIFEST), older_than_s=0.0 if job_k == 1 else STALE_MANIFEST_TEMP_S)
+    if stale:
+        log.warning("%s: removing %d temp files of killed writes: %s", out, len(stale), ", ".join(f.name for f in stale))
+        for f in stale:
+            f.unlink(missing_ok=True)
+    shards, strays = shard_files(out, ".npz")
+    sidecars, side_strays = shard_files(out, ".json")
+    if strays or side_strays:
+        log.warning("%s: %s: not shard names this generator writes (shard-NNNNN.npz/.json); ignored and left as they are",
+                    out, ", ".join(p.name for p in strays + side_strays))
+    beyond = sorted(i for i in set(shards) | set(sidecars) if i >= n_shards)
+    if beyond:
+        names = [p.name for i in beyond for p in (shards.get(i), sidecars.get(i)) if p is not None]
+        log.warning("%s: removing %s: tier %s now has %d samples in %d shards of %d, these are beyond it "
+                    "(made by an earlier run with a larger count)", out, ", ".join(names), tier, count, n_shards,
+                    shard_size)
+        for i in beyond:
+            for p in (shards.get(i), sidecars.get(i)):
+                if p is not None:
+                    p.unlink(missing_ok=True)
+
+
 def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shard_size: int = 64,
                   batch: int = 32, template: str = "template_square", params: ClothParams | None = None,
                   step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
@@ -144,26 +199,45 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     share the work; each writes the manifest of the shards that exist when it finishes.
     `executor="ray"` runs this job's shards as Ray tasks: on a local Ray of `ray_workers` CPUs, or on
     the cluster at `ray_address` (workers must see `out`, e.g. a shared file system).
-    Returns the manifest.
+
+    Before it starts, the call removes (and logs) what its own earlier runs left in `out`: temp files
+    of killed writes of its shards (and of the manifest), and shards beyond `count`. Files that only
+    look like shards (`shard-final.npz`) are ignored with a warning and never removed.
+    Returns the manifest; raises GenerateError for an argument of the wrong type or out of range
+    (`MAX_COUNT`, `MAX_SHARD_SIZE`, `MAX_BATCH`, `IMAGE_SIZE_RANGE`, ...), before anything is written.
     """
+    # Every argument is checked before anything is written.
     if tier not in TIERS:
-        raise ValueError(f"tier: expected one of {TIERS}, got {tier!r}")
-    if count < 0 or shard_size < 1 or batch < 1:
-        raise ValueError(f"count >= 0, shard_size >= 1, batch >= 1 expected; got {count}, {shard_size}, {batch}")
-    job_i, job_k = job
-    if not (0 <= job_i < job_k):
-        raise ValueError(f"shard job {job_i}/{job_k}: expected 0 <= I < K")
+        raise GenerateError(f"tier: expected one of {TIERS}, got {tier!r}")
+    count = _bounded_int("count", count, 0, MAX_COUNT)
+    shard_size = _bounded_int("shard_size", shard_size, 1, MAX_SHARD_SIZE)
+    batch = _bounded_int("batch", batch, 1, MAX_BATCH)
+    image_size = _bounded_int("image_size", image_size, *IMAGE_SIZE_RANGE)
+    seed = _bounded_int("seed", seed, 0, MAX_SEED)
+    if not isinstance(job, (tuple, list)) or len(job) != 2:
+        raise GenerateError(f"job: expected (I, K) with 0 <= I < K, got {job!r}")
+    job_k = _bounded_int("job K", job[1], 1, MAX_JOBS)
+    job_i = _bounded_int("job I", job[0], 0, job_k - 1)
+    try:
+        slip = float(slip)
+    except (TypeError, ValueError):
+        raise GenerateError(f"slip: expected a number 0 <= slip < 1, got {slip!r}") from None
+    if not 0.0 <= slip < 1.0:  # NaN too
+        raise GenerateError(f"slip: expected 0 <= slip < 1, got {slip!r}")
+    if executor not in ("local", "ray"):
+        raise GenerateError(f"executor: expected 'local' or 'ray', got {executor!r}")
+    try:
+        get_template(template)  # an unknown template fails here, before any work
+    except ValueError as exc:
+        raise GenerateError(f"template: {exc}") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    get_template(template)  # an unknown template fails here, before any work
     params = params or ClothParams()
     step = step or StepParams()
     meta = {"generator": "trtm-bench", "version": trtm_bench.__version__, "tier": tier, "template": template,
             "count": int(count), "seed": int(seed), "shard_size": int(shard_size), "image_size": int(image_size),
             "cloth_params": params.to_dict(), "step_params": asdict(step), "code_sha256": generator_code_sha256(),
             "units": {"vertices": "m", "frame": "world, z up, table at cloth_params.table_height"}}
-    if not 0.0 <= slip < 1.0:
-        raise ValueError(f"slip: expected 0 <= slip < 1, got {slip!r}")
     extended = []
     if slip != 0.0:
         meta["gripper_slip"] = float(slip)
@@ -176,16 +250,13 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
                                    "cloth_params", "step_params", *extended)}
     config_sha = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     n_shards = (count + shard_size - 1) // shard_size
-    for stale in sorted(out.glob("shard-*.npz")):
-        index = int(stale.stem.split("-")[1])
-        if index >= n_shards:
-            stale.unlink()
-            stale.with_suffix(".json").unlink(missing_ok=True)
+    _tidy(out, tier, count, shard_size, n_shards, job_i, job_k)
 
     def fresh(s: int) -> bool:
         side = verify_shard(out / shard_name(s))
         expected = min(shard_size, count - s * shard_size)
-        return side is not None and side.get("config_sha256") == config_sha and side.get("count") == expected
+        return (side is not None and side.get("config_sha256") == config_sha and side.get("count") == expected
+                and side.get("index") == s and side.get("first_sample") == s * shard_size)
 
     mine = [s for s in range(n_shards) if s % job_k == job_i]
     todo = [s for s in mine if not fresh(s)]
@@ -201,7 +272,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
             n, r = make_shard(spec, s, out, on_batch=lambda k: bar.update(k))
             rejected += r
             bar.set_postfix(rejected=rejected)
-    elif executor == "ray":
+    else:
         import ray
 
         if not ray.is_initialized():
@@ -215,8 +286,6 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
             rejected += r
             bar.update(n)
             bar.set_postfix(rejected=rejected)
-    else:
-        raise ValueError(f"executor: expected 'local' or 'ray', got {executor!r}")
     bar.close()
     meta["config_sha256"] = config_sha
     manifest = write_manifest(out, meta)

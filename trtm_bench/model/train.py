@@ -226,6 +226,9 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     history: list[dict[str, float]] = []
     last = out / "last.pt"
     ck = load_checkpoint(last, model_cfg) if last.exists() else None
+    # The fingerprint of the shards as they are on disk (each checked against the manifest's sha256,
+    # and every later read checked again): a changed or replaced shard raises DataError here, and a
+    # rebuilt manifest changes the fingerprint, so a run never resumes on other data than its own.
     data_id = train_ds.fingerprint()
     init_ck, init_id = None, None
     if init is not None:
