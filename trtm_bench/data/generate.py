@@ -162,14 +162,15 @@ def _tidy(out: Path, tier: str, count: int, shard_size: int, n_shards: int, job_
     stale = [f for f in own if int(f.name.split(".")[1].split("-")[1]) % job_k == job_i]
     stale += atomic_temp_files(out, re.escape(MANIFEST), older_than_s=0.0 if job_k == 1 else STALE_MANIFEST_TEMP_S)
     if stale:
-        log.warning("%s: removing %d temp files of killed writes: %s", out, len(stale), ", ".join(f.name for f in stale))
+        log.warning("%s: removing %d temp files of killed writes: %s", out, len(stale),
+                    ", ".join(f.name for f in stale))
         for f in stale:
             f.unlink(missing_ok=True)
     shards, strays = shard_files(out, ".npz")
     sidecars, side_strays = shard_files(out, ".json")
     if strays or side_strays:
-        log.warning("%s: %s: not shard names this generator writes (shard-NNNNN.npz/.json); ignored and left as they are",
-                    out, ", ".join(p.name for p in strays + side_strays))
+        log.warning("%s: %s: not shard names this generator writes (shard-NNNNN.npz/.json); ignored and left "
+                    "as they are", out, ", ".join(p.name for p in strays + side_strays))
     beyond = sorted(i for i in set(shards) | set(sidecars) if i >= n_shards)
     if beyond:
         names = [p.name for i in beyond for p in (shards.get(i), sidecars.get(i)) if p is not None]

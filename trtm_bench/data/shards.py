@@ -160,7 +160,8 @@ def read_shard(path: str | Path, expect_schema: int = schema.SCHEMA_VERSION,
     if arrays[schema.VERTICES].shape[0] != n or arrays[schema.VERTICES].ndim != 3 or arrays[schema.VERTICES].shape[2] != 3:
         raise DataError(f"{path}: field {schema.VERTICES} has shape {arrays[schema.VERTICES].shape}, expected [{n}, V, 3]")
     if "count" in side and side["count"] != n:
-        raise DataError(f"{path}: field {schema.SEED} holds {n} samples, expected the sidecar's count {side['count']!r}")
+        raise DataError(f"{path}: field {schema.SEED} holds {n} samples, expected the sidecar's count "
+                        f"{side['count']!r}")
     first = side.get("first_sample")
     if isinstance(first, int) and not isinstance(first, bool):
         held = arrays[schema.SAMPLE_INDEX]
@@ -180,7 +181,8 @@ def _manifest_entry(path: Path, i: int, entry: Any, shard_size: int | None) -> d
             raise DataError(f"{where}: field {field} is {value!r}, expected an integer >= 0")
     index = entry["index"]
     if entry.get("file") != shard_name(index):
-        raise DataError(f"{where}: field file is {entry.get('file')!r}, expected {shard_name(index)!r} (its index {index})")
+        raise DataError(f"{where}: field file is {entry.get('file')!r}, expected {shard_name(index)!r} "
+                        f"(its index {index})")
     if not isinstance(entry.get("sha256"), str) or not _SHA256_RE.fullmatch(entry["sha256"]):
         raise DataError(f"{where}: field sha256 is {entry.get('sha256')!r}, expected 64 hex digits")
     if shard_size is not None:
