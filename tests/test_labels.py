@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from pathlib import Path
@@ -16,7 +15,6 @@ from trtm_bench.cloth.templates import KEYPOINT_NAMES
 from trtm_bench.data import schema
 from trtm_bench.data.labels import (LabelError, LabelImportError, RawLabel, import_labels, load_labels, read_labels,
                                     write_coco, write_cvat, write_labelme, write_trtm)
-from trtm_bench.data.labels_cli import register
 from trtm_bench.data.markers import SCHEMES, detect_markers, name_markers, propose_image, propose_labels
 
 RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[2] / "shared" / "trtm_release"))
@@ -401,11 +399,9 @@ def test_fuzz_trtm(fuzz_dir, rows):
 
 # --- CLI ---------------------------------------------------------------------------------------------
 def _cli(argv):
-    parser = argparse.ArgumentParser()
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
+    from trtm_bench.cli import main
+
+    return main(argv)
 
 
 def test_cli_import(tmp_path, cloth_dir, capsys):
@@ -414,8 +410,9 @@ def test_cli_import(tmp_path, cloth_dir, capsys):
                  "--out", str(tmp_path / "out")]) == 0
     assert "3 labelled images" in capsys.readouterr().out
     assert _cli(["import-labels", "--format", "trtm", str(tmp_path / "k.json"), "--images", str(cloth_dir),
-                 "--out", str(tmp_path / "out2")]) == 1
-    assert "real_keypoint.txt" in capsys.readouterr().err and not (tmp_path / "out2").exists()
+                 "--out", str(tmp_path / "out2")]) == 2
+    err = capsys.readouterr().err
+    assert "\nerror: " in "\n" + err and "real_keypoint.txt" in err and not (tmp_path / "out2").exists()
 
 
 # --- markers ---------------------------------------------------------------------------------------
@@ -517,7 +514,7 @@ def test_cli_propose(tmp_path, capsys):
     got = load_labels(import_labels(out, "coco", images, tmp_path / "real", progress=False).out)
     assert len(got) == 2 and not got.visible.any()
     other = _images(tmp_path / "smaller_square" / "real" / "test", n=1)
-    assert _cli(["propose-labels", "--images", str(other), "--out", str(tmp_path / "q.json")]) == 1
+    assert _cli(["propose-labels", "--images", str(other), "--out", str(tmp_path / "q.json")]) == 2
     assert "no marker scheme" in capsys.readouterr().err and not (tmp_path / "q.json").exists()
 
 

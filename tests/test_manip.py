@@ -499,12 +499,13 @@ def test_single_arm_trials(tmp_path):
     _check_run(out, 4, False)
 
 
-def test_missing_inputs_are_named(tmp_path):
-    with pytest.raises(SystemExit, match="nothing.json"):
-        main(["trial", "dual-arm", "--target", "flat", "--count", "1", "--querying", str(tmp_path / "nothing.json"),
-              "--out", str(tmp_path / "x")])
-    with pytest.raises(SystemExit, match="--checkpoint"):
-        main(["trial", "single-arm", "--mesh", "re", "--count", "1", "--out", str(tmp_path / "y")])
+def test_missing_inputs_are_named(tmp_path, capsys):
+    assert main(["trial", "dual-arm", "--target", "flat", "--count", "1", "--querying",
+                 str(tmp_path / "nothing.json"), "--out", str(tmp_path / "x")]) == 2
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("error: ") and "nothing.json" in last and not (tmp_path / "x").exists()
+    assert main(["trial", "single-arm", "--mesh", "re", "--count", "1", "--out", str(tmp_path / "y")]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith("error: --mesh re needs --checkpoint")
 
 
 def test_fig5_table_and_png(tmp_path):

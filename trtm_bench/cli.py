@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import sys
 
 
@@ -16,6 +17,39 @@ def _ints(text: str) -> tuple[int, ...]:
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
     return values
+
+
+def _count(text: str) -> int:
+    """An integer >= 0 (a number of samples)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> int:
+    """An integer >= 1 (a size, a batch, a number of epochs)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _rate(text: str) -> float:
+    """A finite number > 0 (a learning rate)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
 
 
 def _words(text: str) -> tuple[str, ...]:
@@ -145,28 +179,31 @@ _COMMANDS = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from trtm_bench.cloth.templates import TEMPLATES
+
     parser = argparse.ArgumentParser(prog="trtm-bench", description=__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log at INFO level, and show the traceback of a bad-input error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     gen = sub.add_parser("generate", help="simulate one tier of crumpled cloths into checksummed shards")
     gen.add_argument("--tier", required=True, choices=("drag", "fold", "drop"))
-    gen.add_argument("--count", type=int, required=True)
+    gen.add_argument("--count", type=_count, required=True)
     gen.add_argument("--out", required=True)
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--shard", type=_job, default=(0, 1), help="I/K: make only shards with index %% K == I")
-    gen.add_argument("--shard-size", type=int, default=64)
-    gen.add_argument("--batch", type=int, default=32, help="cloths simulated together")
-    gen.add_argument("--template", default="template_square")
+    gen.add_argument("--shard-size", type=_positive, default=64)
+    gen.add_argument("--batch", type=_positive, default=32, help="cloths simulated together")
+    gen.add_argument("--template", choices=sorted(TEMPLATES), default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu")
-    gen.add_argument("--image-size", type=int, default=224, help="side of the registered depth images, px")
+    gen.add_argument("--image-size", type=_positive, default=224, help="side of the registered depth images, px")
     gen.add_argument("--executor", choices=("local", "ray"), default="local",
                      help="ray: shards as Ray tasks (local Ray, or --ray-address for a cluster)")
     gen.add_argument("--ray-address", default=None)
-    gen.add_argument("--ray-workers", type=int, default=None, help="CPUs of a local Ray (default: all)")
+    gen.add_argument("--ray-workers", type=_positive, default=None, help="CPUs of a local Ray (default: all)")
     gen.set_defaults(func=cmd_generate)
 
     st = sub.add_parser("stats", help="shape statistics of a generated set (coverage, heights, edge strain), "
@@ -184,16 +221,16 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("out")
     exp.add_argument("--cloth", default="template_square")
     exp.add_argument("--split", default="train")
-    exp.add_argument("--image-size", type=int, default=552)
+    exp.add_argument("--image-size", type=_positive, default=552)
     exp.set_defaults(func=cmd_export)
 
     tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)")
     tr.add_argument("--data", default="data/synthetic")
     tr.add_argument("--out", default="data/models/reconstruction")
     tr.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
-    tr.add_argument("--epochs", type=int, default=30)
-    tr.add_argument("--batch", type=int, default=32)
-    tr.add_argument("--lr", type=float, default=1e-4)
+    tr.add_argument("--epochs", type=_positive, default=30)
+    tr.add_argument("--batch", type=_positive, default=32)
+    tr.add_argument("--lr", type=_rate, default=1e-4)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--no-train-aug", action="store_true", help="no random quarter turns")
     tr.add_argument("--no-noise", action="store_true", help="no sensor noise on the training images")
@@ -214,13 +251,13 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--out", default=None, help="model folder (default data/models/ablation/VARIANT)")
     ab.add_argument("--result", default=None, help="evaluation JSON (default data/eval/VARIANT.json)")
     ab.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
-    ab.add_argument("--epochs", type=int, default=30)
-    ab.add_argument("--batch", type=int, default=32)
-    ab.add_argument("--lr", type=float, default=1e-4)
+    ab.add_argument("--epochs", type=_positive, default=30)
+    ab.add_argument("--batch", type=_positive, default=32)
+    ab.add_argument("--lr", type=_rate, default=1e-4)
     ab.add_argument("--seed", type=int, default=0)
-    ab.add_argument("--tune-steps", type=int, default=100, help="steps of tuning by optimising")
-    ab.add_argument("--tune-epochs", type=int, default=10, help="epochs of tuning by training")
-    ab.add_argument("--limit", type=int, default=None, help="evaluate at most N samples per source")
+    ab.add_argument("--tune-steps", type=_positive, default=100, help="steps of tuning by optimising")
+    ab.add_argument("--tune-epochs", type=_positive, default=10, help="epochs of tuning by training")
+    ab.add_argument("--limit", type=_positive, default=None, help="evaluate at most N samples per source")
     ab.set_defaults(func=cmd_ablation)
 
     rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")
@@ -246,11 +283,11 @@ def build_parser() -> argparse.ArgumentParser:
     b_sim.set_defaults(func=cmd_bench_sim)
     b_gen = bench_sub.add_parser("generate", help="dataset samples/s per tier, render ms, projected hours")
     b_gen.add_argument("--json", help="write the full report here")
-    b_gen.add_argument("--batch", type=int, default=32,
+    b_gen.add_argument("--batch", type=_positive, default=32,
                        help="cloths simulated together (a profile of params.yaml with a larger batch is also "
                             "measured at its own)")
-    b_gen.add_argument("--samples", type=int, default=None, help="samples per tier (default: one batch)")
-    b_gen.add_argument("--image-size", type=int, default=224)
+    b_gen.add_argument("--samples", type=_positive, default=None, help="samples per tier (default: one batch)")
+    b_gen.add_argument("--image-size", type=_positive, default=224)
     b_gen.add_argument("--device", default="cpu")
     b_gen.add_argument("--breakdown", action="store_true",
                        help="also split each tier's kernel time into the parts of a frame (processor cycles: list checks, "
@@ -264,18 +301,26 @@ def build_parser() -> argparse.ArgumentParser:
     b_mod.add_argument("--json", help="write the full report here")
     b_mod.add_argument("--configs", type=_words, default=("cpu", "paper"))
     b_mod.add_argument("--batch", type=_ints, default=(1, 32))
-    b_mod.add_argument("--reps", type=int, default=5)
+    b_mod.add_argument("--reps", type=_positive, default=5)
     b_mod.add_argument("--device", default="cpu")
     b_mod.set_defaults(func=cmd_bench_model)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one verb; returns its exit code.
+
+    Bad input (any `trtm_bench.errors.InputError`, or a given path that is missing or of the wrong kind)
+    is printed as one `error: <message>` line on stderr with exit code 2, like argparse's own errors;
+    other exceptions are faults of the toolkit and keep their traceback. `-v` shows the traceback always.
+    """
+    from trtm_bench.errors import run_command
+
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    return int(args.func(args) or 0)
+    return run_command(args.func, args, verbose=args.verbose)
 
 
 if __name__ == "__main__":

@@ -10,14 +10,10 @@ from trtm_bench.data.labels import FORMATS
 
 
 def cmd_import_labels(args: argparse.Namespace) -> int:
-    from trtm_bench.data.labels import LabelError, import_labels
+    from trtm_bench.data.labels import import_labels
 
-    try:
-        report = import_labels(args.file, args.format, args.images, args.out, cloth=args.cloth,
-                               by_order=args.by_order, skip_bad=args.skip_bad)
-    except (LabelError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    report = import_labels(args.file, args.format, args.images, args.out, cloth=args.cloth,
+                           by_order=args.by_order, skip_bad=args.skip_bad)
     for failure in report.skipped:
         print(f"skipped: {failure}", file=sys.stderr)
     print(f"{args.out}: {len(report.imported)} labelled images"
@@ -26,17 +22,13 @@ def cmd_import_labels(args: argparse.Namespace) -> int:
 
 
 def cmd_propose_labels(args: argparse.Namespace) -> int:
-    from trtm_bench.data.labels import infer_cloth
+    from trtm_bench.data.labels import LabelError, infer_cloth
     from trtm_bench.data.markers import SCHEMES, propose_labels
 
-    try:
-        cloth = args.cloth or infer_cloth(args.images)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cloth = args.cloth or infer_cloth(args.images)
     if cloth not in SCHEMES:
-        print(f"error: no marker scheme for {cloth!r} (known: {sorted(SCHEMES)})", file=sys.stderr)
-        return 1
+        raise LabelError(args.images, None, "cloth",
+                         f"no marker scheme for {cloth!r}; expected one of {sorted(SCHEMES)} (or label by hand)")
     proposals = propose_labels(args.images, args.out, cloth)
     found = sum(int(p.visible.sum()) for p in proposals)
     print(f"{args.out}: {len(proposals)} images, {found} markers found "

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+from trtm_bench.errors import InputError
+
 log = logging.getLogger(__name__)
 
 
@@ -13,7 +15,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from trtm_bench.io import atomic_write_json
 
     if args.synthetic is None and args.release is None:
-        raise SystemExit("evaluate: give --synthetic DIR and/or --release DIR (nothing to evaluate on)")
+        raise InputError("evaluate: give --synthetic DIR and/or --release DIR (nothing to evaluate on)")
     result = evaluate(args.checkpoint, args.variant, synthetic=args.synthetic, release=args.release,
                       labels=args.labels, test_rotations=1 if args.no_test_aug else 8,
                       image_size=args.image_size, synthetic_split=args.split, release_split=args.release_split,

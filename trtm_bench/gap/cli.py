@@ -66,11 +66,14 @@ def register(sub: Any) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the verb on its own (`python -m trtm_bench.gap.cli gap ...`)."""
+    from trtm_bench.errors import run_command
+
     parser = argparse.ArgumentParser(prog="trtm-bench")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of a bad-input error")
     register(parser.add_subparsers(dest="verb", required=True))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    return args.func(args)
+    return run_command(args.func, args, verbose=args.verbose)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from trtm_bench.errors import InputError
+
 DEFAULT_QUERYING = "data/manip/querying.json"
 DEFAULT_VALUE_NET = "data/manip/baselines/value_net.pt"
 DEFAULT_VCD = "data/manip/baselines/vcd.pt"
@@ -25,7 +27,7 @@ def _groups(text: str) -> list[int]:
 def _need(path: str, what: str, how: str) -> Path:
     p = Path(path)
     if not p.exists():
-        raise SystemExit(f"{p}: no {what} (make it with `{how}`)")
+        raise InputError(f"{p}: no {what} (make it with `{how}`)")
     return p
 
 
@@ -77,7 +79,7 @@ def make_source(mesh: str, template, checkpoint: str | None, noise: str | None, 
     if mesh == "gt":
         return GroundTruthSource(template, noise=noise)
     if not checkpoint:
-        raise SystemExit("--mesh re needs --checkpoint (a reconstruction GNN from `trtm-bench train`)")
+        raise InputError("--mesh re needs --checkpoint (a reconstruction GNN from `trtm-bench train`)")
     return ReconstructionSource.from_checkpoint(str(_need(checkpoint, "checkpoint", "trtm-bench train")), template,
                                                 test_rotations=test_rotations, noise=noise)
 
@@ -158,7 +160,7 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
         path = _need(args.querying, "querying list", "trtm-bench trial querying")
         lists = load_querying(path, template)
         if lists.get("fling") != asdict(fling):
-            raise SystemExit(f"{path}: field fling {lists.get('fling')} is not the fling of these trials "
+            raise InputError(f"{path}: field fling {lists.get('fling')} is not the fling of these trials "
                              f"{asdict(fling)} (pass the list's --fling, or remake the list)")
         from trtm_bench.manip.querying import pick_order_name
 
@@ -168,7 +170,7 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
 
             want = pick_order_name(YuMi())
         if lists.get("pick_order", "pair") != want:
-            raise SystemExit(f"{path}: field pick_order {lists.get('pick_order', 'pair')!r} is not the pick order of "
+            raise InputError(f"{path}: field pick_order {lists.get('pick_order', 'pair')!r} is not the pick order of "
                              f"these trials {want!r} (make the list with{'out' if args.robot else ''} "
                              f"--no-robot, or run the trials with{'out' if not args.robot else ''} it)")
         if args.policy == "ours":
@@ -325,11 +327,14 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m trtm_bench.manip.cli trial ...`: the same commands outside the `trtm-bench` console script."""
     import logging
 
+    from trtm_bench.errors import run_command
+
     parser = argparse.ArgumentParser(prog="trtm-bench")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of a bad-input error")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    return int(args.func(args) or 0)
+    return run_command(args.func, args, verbose=args.verbose)
 
 
 if __name__ == "__main__":
