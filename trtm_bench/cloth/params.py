@@ -10,9 +10,20 @@ from typing import Any
 import yaml
 
 from trtm_bench.cloth.trajectory import FRAME_DT
+from trtm_bench.errors import InputError
 
 GRAVITY_M_S2 = 9.81
 AIR_DENSITY_KG_M3 = 1.204
+
+
+def read_yaml(path: str | Path) -> Any:
+    """The parsed content of a YAML file (safe loader); a file that is not YAML raises `InputError` naming it."""
+    path = Path(path)
+    with path.open() as fh:  # a missing file or a folder raises the OS's own error, naming the path
+        try:
+            return yaml.safe_load(fh)
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
 
 
 @dataclass(frozen=True)
@@ -84,22 +95,20 @@ class ClothParams:
     def from_dict(cls, values: dict[str, Any], *, source: str = "<dict>") -> "ClothParams":
         """Build from a mapping, rejecting unknown keys with the source named."""
         if not isinstance(values, dict):
-            raise ValueError(f"{source}: expected a mapping of cloth parameters, got {type(values).__name__}")
+            raise InputError(f"{source}: expected a mapping of cloth parameters, got {type(values).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"{source}: unknown cloth parameter(s) {unknown}; expected some of {sorted(known)}")
+            raise InputError(f"{source}: unknown cloth parameter(s) {unknown}; expected some of {sorted(known)}")
         try:
             return cls(**{k: float(v) for k, v in values.items()})
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: {exc}") from exc
+            raise InputError(f"{source}: {exc}") from exc
 
     @classmethod
     def load(cls, path: str | Path) -> "ClothParams":
         """Read a YAML file of parameters (a mapping, optionally under a `cloth:` key)."""
-        path = Path(path)
-        with path.open() as fh:
-            values = yaml.safe_load(fh) or {}
+        values = read_yaml(path) or {}
         if isinstance(values, dict) and "cloth" in values:
             values = values["cloth"]
         return cls.from_dict(values, source=str(path))

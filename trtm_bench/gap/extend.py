@@ -21,7 +21,8 @@ from typing import Any
 
 import yaml
 
-from trtm_bench.cloth.params import ClothParams
+from trtm_bench.cloth.params import ClothParams, read_yaml
+from trtm_bench.errors import InputError
 from trtm_bench.gap.forward import ModelSpec
 from trtm_bench.io import atomic_write_text
 
@@ -56,19 +57,21 @@ def write_extension(out: str | Path, spec: ModelSpec, named: list[str], depth_si
 def load_extension(path: str | Path) -> ModelSpec:
     """Read an ``extension.yaml`` back into a `ModelSpec` (errors name the file and field)."""
     path = Path(path)
-    with path.open() as fh:
-        data = yaml.safe_load(fh)
+    data = read_yaml(path)
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping with cloth, gripper, sensor")
+        raise InputError(f"{path}: expected a mapping with cloth, gripper, sensor")
     params = ClothParams.from_dict(data.get("cloth", {}), source=f"{path}: cloth")
     grip, sensor = data.get("gripper") or {}, data.get("sensor") or {}
-    noise = sensor.get("noise") or {}
+    noise = sensor.get("noise") or {} if isinstance(sensor, dict) else {}
+    for name, value in (("gripper", grip), ("sensor", sensor), ("sensor.noise", noise)):
+        if not isinstance(value, dict):
+            raise InputError(f"{path}: field {name}: expected a mapping, got {type(value).__name__}")
     try:
         return ModelSpec(params, float(grip.get("slip", 0.0)), float(sensor.get("depth_scale", 0.0)),
                          float(sensor.get("depth_offset_m", 0.0)), float(sensor.get("tilt_x", 0.0)),
                          float(sensor.get("tilt_y", 0.0)), float(noise.get("b_per_m2", 0.0)))
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: gripper/sensor fields must be numbers ({exc})") from None
+        raise InputError(f"{path}: gripper/sensor fields must be numbers ({exc})") from None
 
 
 def generation_model(cloth_params: str | Path | None = None, extension: str | Path | None = None
@@ -79,7 +82,7 @@ def generation_model(cloth_params: str | Path | None = None, extension: str | Pa
     from trtm_bench.render.sensor import Calibration
 
     if cloth_params and extension:
-        raise ValueError(f"cloth_params ({cloth_params}) and extension ({extension}): give one, the extension "
+        raise InputError(f"--cloth-params {cloth_params} and --extension {extension}: give one, the extension "
                          "carries its own cloth parameters")
     if extension:
         spec = load_extension(extension)

@@ -72,6 +72,16 @@ class CheckpointError(InputError):
     """A checkpoint file is unreadable, truncated or from another model config."""
 
 
+def _load_failure(exc: BaseException) -> str:
+    """One line saying why `torch.load` refused a file: the unpickler's own reason, not torch's advice to
+    load it unsafely."""
+    text = str(exc)
+    if "WeightsUnpickler error:" in text:
+        text = text.split("WeightsUnpickler error:", 1)[1].split("Check the documentation", 1)[0]
+        return f"not plain tensors and numbers: {' '.join(text.split())}"
+    return " ".join(text.split()) or type(exc).__name__
+
+
 def _noisy(batch: dict[str, Any], sensor, seed: int, epoch: int, indices: list[int]) -> dict[str, Any]:
     # Noise is added on the 8-bit image before it is resized, as on a real sensor's output; each
     # sample's noise is seeded by (seed, epoch, sample position), so it does not depend on how the
@@ -140,7 +150,7 @@ def load_checkpoint(path: str | Path, cfg: GNNConfig | None = None) -> dict[str,
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, not a torch file, unsafe content
-        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from exc
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_load_failure(exc)})") from exc
     if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path}: expected a checkpoint of version {CHECKPOINT_VERSION}")
     if cfg is not None and ck.get("model_config") != asdict(cfg):
@@ -202,8 +212,6 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     ctx = setup(device)
     device = rank_device(device)
     out = Path(out)
-    if ctx.main:
-        out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(train_cfg.seed)
     template = square()
     train_ds = load_dataset(data, split="train", cache_shards=None)
@@ -215,6 +223,8 @@ def train(data: str | Path, out: str | Path, model_cfg: GNNConfig = GNNConfig(),
     val_ds = load_dataset(data, split="val")
     if len(val_ds) == 0:
         val_ds = train_ds
+    if ctx.main:  # after the data are read: a refused run leaves no empty model folder behind
+        out.mkdir(parents=True, exist_ok=True)
     model = TemplateGNN(model_cfg)
     if ctx.distributed:
         global_batch_norm(model)   # before the optimiser is given the parameters

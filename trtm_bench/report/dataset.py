@@ -15,6 +15,7 @@ from trtm_bench.cloth.templates import ClothTemplate, get_template
 from trtm_bench.cloth.tiers import TIERS
 from trtm_bench.data import schema
 from trtm_bench.data.loaders import load_dataset
+from trtm_bench.data.shards import DataError
 from trtm_bench.manip.metrics import cloth_coverage
 
 # Per-cloth statistics of `cloth_statistics`, with what each measures (heights from the cloth's lowest
@@ -104,8 +105,13 @@ def _tier_vertices(root: Path) -> tuple[dict[str, np.ndarray], ClothTemplate]:
         ds = load_dataset(folder)
         name = json.loads((folder / "manifest.json").read_text()).get("template", "template_square")
         if template is not None and name != template.name:
-            raise ValueError(f"{folder}: cloths of {name}, the other tiers under {root} of {template.name}")
-        template = template or get_template(name)
+            raise DataError(f"{folder}/manifest.json: field template: {name}, expected {template.name} as the other "
+                            f"tiers under {root}")
+        if template is None:
+            try:
+                template = get_template(name)
+            except ValueError as exc:
+                raise DataError(f"{folder}/manifest.json: field template: {exc}") from None
         rows = tqdm(range(len(ds)), desc=f"stats {tier}", unit="sample", leave=False, disable=len(ds) < 1000)
         out[tier] = np.stack([ds[i][schema.VERTICES].numpy() for i in rows]) if len(ds) else \
             np.zeros((0, template.n_vertices, 3))
