@@ -40,7 +40,10 @@ On disk (`import_labels`): ``OUT/labels.json`` plus copies of the labelled colou
      "skipped": [{"image": str, "error": str}, ...]}
 
 The whole folder is written at once (built beside OUT, then swapped in): a failed or interrupted
-run leaves the previous folder as it was. An import with bad images writes nothing and raises
+run leaves the previous folder as it was. The import writes a marker file `.trtm-bench-import.json`
+listing its files; OUT must be new, empty, or such a folder holding nothing else (a re-import then
+replaces exactly the earlier import's files). Any other folder is refused: nothing is deleted that
+an import did not write. An import with bad images writes nothing and raises
 `LabelImportError` listing every bad image and why, unless `skip_bad` asks to keep the good ones
 (the skipped ones are then listed in the file). `load_labels` reads the file back, validated.
 """
@@ -49,6 +52,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import re
@@ -78,6 +82,8 @@ from trtm_bench.render.registration import (
     registered_view,
 )
 
+log = logging.getLogger(__name__)
+
 FORMATS = ("coco", "labelme", "cvat", "trtm")
 N_KEYPOINTS = len(KEYPOINT_NAMES)
 LABELS_FILE = "labels.json"
@@ -91,6 +97,14 @@ REAL_DEPTH_ENCODING = DepthEncoding("authors_real", values_per_m=255.0 / 0.15, t
 DEPTH_WINDOW_PX = 3
 MAX_SEARCH_PX = 12
 
+# Label files nest a few levels deep (COCO: document > annotations > annotation > keypoints; CVAT:
+# annotations > image > skeleton > points). Far deeper nesting is refused before parsing: it serves
+# no labels and exhausts recursive parsers.
+MAX_NESTING = 32
+IMPORT_MARKER = ".trtm-bench-import.json"  # written last by `import_labels`: the files that import wrote
+IMPORT_MARKER_FORMAT = "trtm-bench/label-import"
+
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')
 _IMAGE_NAME = re.compile(r"^(\d{6})\.real_(color|depth|keypoint)\.(png|txt)$")
 _KEYPOINT_TXT = re.compile(r"^(\d{6})\.real_keypoint\.txt$")
 
@@ -168,12 +182,30 @@ def _get(obj: Any, key: str, file: str, image: str | None, where: str, kind: typ
     return value
 
 
+def json_nesting(text: str) -> int:
+    """Return the deepest nesting of arrays and objects in JSON text (strings skipped), without parsing it."""
+    structure = np.frombuffer(_JSON_STRING.sub('""', text).encode("utf-8", "replace"), dtype=np.uint8)
+    step = (np.isin(structure, (ord("["), ord("{"))).astype(np.int64)
+            - np.isin(structure, (ord("]"), ord("}"))).astype(np.int64))
+    return int(np.cumsum(step).max()) if len(step) else 0
+
+
 def _load_json(path: Path) -> Any:
+    if path.is_dir():
+        raise LabelError(path, None, None, "is a folder, expected a JSON file")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise LabelError(path, None, None, f"cannot read ({exc})") from exc
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except UnicodeDecodeError as exc:
+        raise LabelError(path, None, None, f"not valid JSON ({exc})") from exc
+    depth = json_nesting(text)
+    if depth > MAX_NESTING:
+        raise LabelError(path, None, "nesting", f"arrays/objects nested {depth} levels deep, expected at most "
+                                                f"{MAX_NESTING}")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
         raise LabelError(path, None, None, f"not valid JSON ({exc})") from exc
 
 
@@ -202,6 +234,8 @@ def read_coco(path: str | Path, by_order: bool = False) -> tuple[list[RawLabel],
     """Return the labels of a COCO keypoints JSON and the per-image errors found while reading it."""
     path = Path(path)
     file = str(path)
+    if path.is_dir():
+        raise LabelError(file, None, None, "is a folder, expected a COCO keypoints JSON file (one for all images)")
     doc = _load_json(path)
     if not isinstance(doc, dict):
         raise LabelError(file, None, None, f"expected a JSON object, got {type(doc).__name__}")
@@ -425,6 +459,33 @@ def write_labelme(folder: str | Path, labels: Iterable[RawLabel]) -> list[Path]:
 
 
 # --- CVAT ------------------------------------------------------------------------------------------
+def _parse_xml(data: bytes, file: str, chunk: int = 1 << 14) -> ET.Element:
+    """The root element of XML `data`, fed in chunks so that nesting deeper than `MAX_NESTING` is refused
+    before a deep tree is built."""
+    parser = ET.XMLPullParser(events=("start", "end"))
+    root, depth = None, 0
+    try:
+        for start in range(0, max(len(data), 1), chunk):
+            parser.feed(data[start:start + chunk])
+            for event, element in parser.read_events():
+                if event == "start":
+                    root = element if root is None else root
+                    depth += 1
+                    if depth > MAX_NESTING:
+                        raise LabelError(file, None, "nesting", f"elements nested more than {MAX_NESTING} "
+                                                                f"levels deep, expected at most {MAX_NESTING}")
+                else:
+                    depth -= 1
+        parser.close()
+    except LabelError:
+        raise
+    except (ET.ParseError, LookupError, ValueError) as exc:  # LookupError: an unknown declared encoding
+        raise LabelError(file, None, None, f"not valid XML ({exc})") from exc
+    if root is None:
+        raise LabelError(file, None, None, "not valid XML (no root element)")
+    return root
+
+
 def _cvat_xy(text: str | None, file: str, image: str, field_name: str) -> list[tuple[float, float]]:
     if not text:
         raise LabelError(file, image, field_name, "missing")
@@ -489,6 +550,8 @@ def read_cvat(path: str | Path, by_order: bool = False) -> tuple[list[RawLabel],
     """Return the labels of a CVAT images XML (points or skeletons) and the per-image errors."""
     path = Path(path)
     file = str(path)
+    if path.is_dir():
+        raise LabelError(file, None, None, "is a folder, expected a CVAT images XML file")
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -496,10 +559,7 @@ def read_cvat(path: str | Path, by_order: bool = False) -> tuple[list[RawLabel],
     if b"<!ENTITY" in data or b"<!DOCTYPE" in data:
         # entity expansion is how XML files attack their readers; CVAT writes no DTD
         raise LabelError(file, None, None, "DTD or entity declarations are not accepted")
-    try:
-        root = ET.fromstring(data)
-    except (ET.ParseError, LookupError, ValueError) as exc:  # LookupError: an unknown declared encoding
-        raise LabelError(file, None, None, f"not valid XML ({exc})") from exc
+    root = _parse_xml(data, file)
     if root.tag != "annotations":
         raise LabelError(file, None, "<annotations>", f"root element is <{root.tag}>, expected <annotations>")
     failures: list[LabelError] = []
@@ -618,7 +678,7 @@ _READERS = {"coco": read_coco, "labelme": read_labelme, "cvat": read_cvat, "trtm
 def read_labels(path: str | Path, fmt: str, by_order: bool = False) -> tuple[list[RawLabel], list[LabelError]]:
     """Return the labels of a label file (or folder) in `fmt` and the per-image errors found reading it."""
     if fmt not in _READERS:
-        raise ValueError(f"format: expected one of {FORMATS}, got {fmt!r}")
+        raise LabelError(path, None, "format", f"expected one of {FORMATS}, got {fmt!r}")
     path = Path(path)
     if not path.exists():
         raise LabelError(path, None, None, "no such file or folder")
@@ -712,8 +772,8 @@ def infer_cloth(images_dir: str | Path) -> str:
     for name in reversed(parts):
         if name in TEMPLATES:
             return name
-    raise ValueError(f"{images_dir}: cannot tell the cloth from the path (expected .../<cloth>/real/<split> "
-                     f"with <cloth> one of {sorted(TEMPLATES)}); give it explicitly")
+    raise LabelError(images_dir, None, "cloth", f"cannot tell the cloth from the path (expected .../<cloth>/real/"
+                                                f"<split> with <cloth> one of {sorted(TEMPLATES)}); give it explicitly")
 
 
 def check_labels(raw: Sequence[RawLabel], images_dir: str | Path, template: ClothTemplate, *,
@@ -797,19 +857,65 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def _import_files(folder: Path) -> set[str] | None:
+    """The names of the files a previous import wrote into `folder` (its marker file), or None if it is none."""
+    marker = folder / IMPORT_MARKER
+    if not marker.is_file():
+        return None
+    try:
+        doc = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    files = doc.get("files") if isinstance(doc, dict) and doc.get("format") == IMPORT_MARKER_FORMAT else None
+    if not isinstance(files, list) or not all(isinstance(f, str) and f and Path(f).name == f for f in files):
+        return None
+    return set(files)
+
+
+def _check_out(out: Path) -> set[str]:
+    """Refuse an `out` that the import would have to clear of files it did not write; returns the names of
+    the files of the previous import there (empty for a new or empty folder)."""
+    if not out.exists() and not out.is_symlink():
+        return set()
+    if out.is_symlink() or not out.is_dir():
+        raise LabelError(out, None, "--out", f"{'a symbolic link' if out.is_symlink() else 'a file'}; expected a "
+                                             f"new folder, an empty one or an earlier import's")
+    present = {p.name for p in out.iterdir()}
+    if not present:
+        return set()
+    written = _import_files(out)
+    if written is None:
+        raise LabelError(out, None, "--out", f"folder is not empty and holds no import (no {IMPORT_MARKER}); "
+                                             f"expected a new folder, an empty one or an earlier import's")
+    others = sorted(present - written - {IMPORT_MARKER})
+    others += sorted(n for n in present & written if not (out / n).is_file() or (out / n).is_symlink())
+    if others:
+        shown = ", ".join(others[:5]) + (f" and {len(others) - 5} more" if len(others) > 5 else "")
+        raise LabelError(out, None, "--out", f"holds what the earlier import did not write ({shown}); "
+                                             f"move it away or import into another folder")
+    return present & written | {IMPORT_MARKER}
+
+
 def _swap_in(tmp: Path, out: Path) -> None:
-    """Replace folder `out` by the finished folder `tmp` (renames only; the old one is removed last)."""
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        try:
-            os.replace(tmp, out)
-        except BaseException:
-            os.replace(old, out)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
+    """Replace folder `out` (new, empty, or holding only an earlier import's files) by the finished folder
+    `tmp`: renames only; of the old folder, only the files the earlier import wrote are removed, last."""
+    if not out.exists():
         os.replace(tmp, out)
+        return
+    written = _check_out(out)
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    os.replace(out, old)
+    try:
+        os.replace(tmp, out)
+    except BaseException:
+        os.replace(old, out)
+        raise
+    for name in written:
+        (old / name).unlink(missing_ok=True)
+    try:
+        old.rmdir()
+    except OSError:  # something appeared there meanwhile: leave it, named
+        log.warning("%s: kept (it holds files the earlier import of %s did not write)", old, out)
 
 
 @dataclass
@@ -830,9 +936,12 @@ def import_labels(label_path: str | Path, fmt: str, images_dir: str | Path, out_
 
     All or nothing: with any bad image, raises `LabelImportError` naming each and writes nothing,
     unless `skip_bad`, which writes the good ones and lists the rest under "skipped".
-    The folder appears whole or not at all (built beside `out_dir`, then renamed).
+    The folder appears whole or not at all (built beside `out_dir`, then renamed). `out_dir` must be
+    new, empty, or an earlier import's folder holding nothing but what that import wrote (as its
+    marker file `IMPORT_MARKER` lists); anything else raises `LabelError` before any work.
     """
     label_path, images_dir, out_dir = Path(label_path), Path(images_dir), Path(out_dir)
+    _check_out(out_dir)
     cloth = cloth or infer_cloth(images_dir)
     template = get_template(cloth)
     raw, failures = read_labels(label_path, fmt, by_order=by_order)
@@ -876,6 +985,8 @@ def import_labels(label_path: str | Path, fmt: str, images_dir: str | Path, out_
             shutil.copyfile(c.depth, tmp / c.depth.name)
         atomic_write_json(tmp / LABELS_FILE, doc)
         load_labels(tmp)  # what we wrote must read back
+        atomic_write_json(tmp / IMPORT_MARKER, {"format": IMPORT_MARKER_FORMAT, "version": 1,
+                                                "files": sorted(p.name for p in tmp.iterdir())})
         _swap_in(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
