@@ -175,6 +175,7 @@ _COMMANDS = (
     "trtm_bench.log.cli",             # view, episodes
     "trtm_bench.eval.cli",            # evaluate, report tables
     "trtm_bench.gap.cli",             # gap
+    "trtm_bench.gap.calibration_cli", # calibrate compare
 )
 
 

@@ -1,5 +1,6 @@
 """`trtm-bench calibrate compare SIM_DIR... --measured MESH_DIR --out DIR`: simulated cloths against
-measured final meshes (docs/measured_meshes.md)."""
+measured final meshes (docs/measured_meshes.md); `trtm-bench calibrate release-meshes RELEASE OUT`: the
+authors' Blender samples as such a meshes folder."""
 
 from __future__ import annotations
 
@@ -8,7 +9,17 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from trtm_bench.errors import InputError
+
 log = logging.getLogger(__name__)
+
+
+def cmd_release_meshes(args: argparse.Namespace) -> int:
+    from trtm_bench.gap.meshes import write_meshes_from_release
+
+    n = write_meshes_from_release(args.release, args.out, cloth=args.cloth, split=args.split, depth=not args.no_depth)
+    print(f"{args.out}: {n} meshes of {args.cloth}/simu/{args.split}")
+    return 0
 
 
 def cmd_calibrate_compare(args: argparse.Namespace) -> int:
@@ -16,10 +27,10 @@ def cmd_calibrate_compare(args: argparse.Namespace) -> int:
 
     names = list(args.name or [])
     if names and len(names) != len(args.sim_dirs):
-        raise SystemExit(f"--name: expected one name per SIM_DIR ({len(args.sim_dirs)}), got {len(names)}")
+        raise InputError(f"--name: expected one name per SIM_DIR ({len(args.sim_dirs)}), got {len(names)}")
     names = names or [Path(d).resolve().name for d in args.sim_dirs]
     if len(set(names)) != len(names):
-        raise SystemExit(f"set names must differ, got {names} (give --name per SIM_DIR)")
+        raise InputError(f"--name: set names must differ, got {names} (give --name per SIM_DIR)")
     result = run_calibration_compare(dict(zip(names, args.sim_dirs)), args.measured, args.out, seed=args.seed,
                                      n_perm=args.n_perm, n_boot=args.n_boot)
     ref = result["target_halves_energy"]
@@ -47,6 +58,16 @@ def register(sub: Any) -> None:
     c.add_argument("--n-perm", type=int, default=None, help="permutations of the energy test (default 2000)")
     c.add_argument("--n-boot", type=int, default=None, help="bootstrap resamples (default 2000)")
     c.set_defaults(func=cmd_calibrate_compare)
+    r = verbs.add_parser("release-meshes", help="the authors' Blender samples (RELEASE/CLOTH/simu/SPLIT) as a meshes "
+                                                "folder in metres",
+                         description="example: trtm-bench calibrate release-meshes ../shared/trtm_release "
+                                     "data/calibration/blender")
+    r.add_argument("release", help="the authors' release folder (read only)")
+    r.add_argument("out", help="the meshes folder to write")
+    r.add_argument("--cloth", default="template_square", help="cloth folder of the release (default template_square)")
+    r.add_argument("--split", default="test", help="split of its simu folder (default test)")
+    r.add_argument("--no-depth", action="store_true", help="leave out the depth PNGs (default: copied beside the meshes)")
+    r.set_defaults(func=cmd_release_meshes)
 
 
 def main(argv: list[str] | None = None) -> int:

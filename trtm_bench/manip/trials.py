@@ -47,6 +47,7 @@ from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate, get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
+from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_json, atomic_write_text
 from trtm_bench.manip.metrics import (
     TARGETS,
@@ -375,7 +376,7 @@ def _load_rows(out: Path, spec: TrialSpec) -> list[dict[str, Any]]:
                 try:
                     rows.append(json.loads(p.read_text()))
                 except json.JSONDecodeError as exc:
-                    raise ValueError(f"{p}: not a readable trial result ({exc}); delete it to rerun the trial") from exc
+                    raise InputError(f"{p}: not a readable trial result ({exc}); delete it to rerun the trial") from exc
     return rows
 
 
@@ -394,7 +395,7 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
         try:
             theirs = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: unreadable ({exc})") from exc
+            raise InputError(f"{path}: unreadable ({exc})") from exc
         theirs = {k: v for k, v in theirs.items() if k in mine}
         theirs.setdefault("robot", False)  # folders from before the robot ran without it
         if "candidates" in theirs:
@@ -402,7 +403,7 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
             theirs.setdefault("partial_levels", 0)
             theirs.setdefault("tip_levels", 0)
         if theirs != json.loads(json.dumps(mine)):
-            raise ValueError(f"{path}: {out} holds trials of another spec {theirs}; expected {mine} "
+            raise InputError(f"{path}: {out} holds trials of another spec {theirs}; expected {mine} "
                              "(use another --out or delete the folder)")
     atomic_write_json(path, mine)
 
