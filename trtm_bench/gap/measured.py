@@ -56,14 +56,22 @@ Keypoints are the template's 9 (corners, edge midpoints, centre, `ClothTemplate.
 ``null`` coordinates mark a keypoint not measured. Frames count from the programme's start; the
 episode lasts (T + settle_frames) frames and its last frame is what the depth image and the
 keypoints show. ``docs/measured_format.md`` carries the same description with a worked example.
+
+Everything is checked before it is used: paths in ``episodes.csv`` must stay inside the folder
+(symlinks included), files must be regular files within size bounds, JSON nesting is bounded before
+parsing, ``.npy`` headers are checked before their data is read (`data.npy.read_npy`), and every
+count, duration and size has an upper bound (the ``MAX_*`` constants below, "Bounds" in the doc).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,6 +86,7 @@ from trtm_bench.cloth.templates import (
     square,
 )
 from trtm_bench.cloth.trajectory import FRAME_DT, GripperTrajectory
+from trtm_bench.data.npy import read_npy
 from trtm_bench.data.shards import DataError
 from trtm_bench.render.depth import DepthEncoding, get_encoding
 from trtm_bench.render.registration import (
@@ -94,6 +103,29 @@ SPLITS = ("train", "test", "")
 TIERS = ("drag", "fold", "drop", "mix", "")
 COLUMNS = ("episode_id", "depth", "labels", "split", "tier")
 _ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+# Upper bounds on what a folder may state (docs/measured_format.md, "Bounds"): far above any rig's data and
+# the paper's (21 x 21 templates, 720 px images, episodes of seconds at 240 Hz), low enough that a malformed
+# or hostile folder cannot make the importer or the simulator exhaust memory or run for days.
+MAX_JSON_BYTES = 64 << 20        # one measured.json or labels file
+MAX_CSV_BYTES = 64 << 20         # episodes.csv
+MAX_JSON_DEPTH = 16              # nesting of [ and {; the format needs 5 (tracks.xyz_m)
+MAX_EPISODES = 100_000           # rows of episodes.csv
+MAX_ID_CHARS = 128               # episode_id
+MAX_IMAGE_PX = 4096              # side of a depth image
+MAX_TOTAL_PIXELS = 1 << 30       # all images of a folder together (8 GiB as float64 heights)
+MAX_GRID_SIDE = 101              # vertices along a cloth side (the Table-1 templates have 21)
+MAX_CLOTH_SIZE_M = 5.0           # cloth.side_m, size_x_m, size_y_m
+MAX_PROGRAMME_FRAMES = 72_000    # frames of a gripper programme (positions_m rows): 5 min at 240 Hz
+MAX_SETTLE_FRAMES = 72_000       # action.settle_frames
+MAX_EPISODE_FRAMES = MAX_PROGRAMME_FRAMES + MAX_SETTLE_FRAMES  # tracks.frames (also without an action)
+MAX_GRIPPERS = 8                 # action.grippers (the rig is dual-arm)
+FRAME_DT_RANGE_S = (1e-4, 0.1)   # frame_dt, action.frame_dt: 10 kHz to 10 Hz
+MAX_COORD_M = 10.0               # |x|, |y|, |z| of every position (vertices, grippers, keypoints, camera centre)
+MAX_CAMERA_HEIGHT_M = 10.0       # depth.camera_height_m, camera.camera_height_m
+MAX_PIXEL_M = 0.1                # camera.pixel_m
+MAX_NOISE_SIGMA_M = 0.1          # noise.depth_sigma_m, noise.keypoint_sigma_m
+MAX_VALUES_PER_M = 1e5           # depth.encoding.values_per_m
 
 
 @dataclass
@@ -159,12 +191,68 @@ def _fail(path: Path | str, field_name: str, expected: str, got: Any = None) -> 
     return DataError(f"{path}: field '{field_name}': expected {expected}{tail}")
 
 
-def _number(value: Any, path: Path, name: str, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+def _number(value: Any, path: Path | str, name: str, positive: bool = False, low: float | None = None,
+            high: float | None = None) -> float:
+    """A finite JSON number (> 0 if `positive`, within [low, high] where given)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _fail(path, name, "a finite number", value)
-    if positive and value <= 0:
+    try:
+        number = float(value)
+    except OverflowError:  # an integer literal of hundreds of digits
+        raise _fail(path, name, "a finite number", f"an integer of {len(str(value))} digits") from None
+    if not math.isfinite(number):
+        raise _fail(path, name, "a finite number", value)
+    if positive and number <= 0:
         raise _fail(path, name, "a number > 0", value)
-    return float(value)
+    if (low is not None and number < low) or (high is not None and number > high):
+        lo = ("(0" if positive else "(-inf") if low is None else f"[{low:g}"
+        hi = "inf)" if high is None else f"{high:g}]"
+        raise _fail(path, name, f"a number in {lo}, {hi}", value)
+    return number
+
+
+def _count(value: Any, path: Path | str, name: str, low: int, high: int) -> int:
+    """An integer within [low, high] (JSON booleans are not integers)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        shown = f"an integer of {len(str(value))} digits" if isinstance(value, int) and abs(value) > 10 ** 30 else value
+        raise _fail(path, name, f"an integer in [{low}, {high}]", shown)
+    return value
+
+
+def _read_bounded(path: Path, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most `max_bytes` (a folder, FIFO or device is refused unread)."""
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError):
+        raise DataError(f"{path}: no such file") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise _fail(path, "file", "a regular file", "a folder" if stat.S_ISDIR(info.st_mode) else "a special file")
+    if info.st_size > max_bytes:
+        raise _fail(path, "file", f"at most {max_bytes} bytes", f"{info.st_size} bytes")
+    with open(path, "rb") as fh:
+        data = fh.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise _fail(path, "file", f"at most {max_bytes} bytes", "a file still growing past it")
+    return data
+
+
+def _inside(root: Path, value: str, where: str, field_name: str) -> Path:
+    """`root / value` for a path the format states relative to the folder, refused if it leaves it.
+
+    Absolute paths, `..` steps out of the folder and symlinks (of the file or of a folder on its way)
+    that resolve outside it are refused, so a folder reads only its own files.
+    """
+    expected = f"a path relative to the folder {root} that stays inside it (no absolute path, '..' or symlink out)"
+    if "\x00" in value or Path(value).is_absolute():
+        raise _fail(where, field_name, expected, value)
+    path = root / value
+    try:
+        resolved, base = path.resolve(), root.resolve()
+    except (OSError, RuntimeError, ValueError):  # a symlink loop
+        raise _fail(where, field_name, expected + " (a resolvable path)", value) from None
+    if not resolved.is_relative_to(base):
+        raise _fail(where, field_name, expected, f"{value} -> {resolved}")
+    return path
 
 
 def parse_cloth(spec: Any, path: Path) -> ClothTemplate:
@@ -176,14 +264,15 @@ def parse_cloth(spec: Any, path: Path) -> ClothTemplate:
     if not isinstance(spec, dict) or spec.get("shape") not in ("square", "rectangle"):
         raise _fail(path, "cloth", "a template name or {'shape': 'square'|'rectangle', ...}", spec)
     if spec["shape"] == "square":
-        side = _number(spec.get("side_m"), path, "cloth.side_m", positive=True)
-        res = spec.get("resolution", 21)
-        if not isinstance(res, int) or isinstance(res, bool) or res < 3:
-            raise _fail(path, "cloth.resolution", "an integer >= 3", res)
+        side = _number(spec.get("side_m"), path, "cloth.side_m", positive=True, high=MAX_CLOTH_SIZE_M)
+        res = _count(spec.get("resolution", 21), path, "cloth.resolution", 3, MAX_GRID_SIDE)
         return square(side, res, name=f"square_{side:g}m_{res}")
-    sx = _number(spec.get("size_x_m"), path, "cloth.size_x_m", positive=True)
-    sy = _number(spec.get("size_y_m"), path, "cloth.size_y_m", positive=True)
+    sx = _number(spec.get("size_x_m"), path, "cloth.size_x_m", positive=True, high=MAX_CLOTH_SIZE_M)
+    sy = _number(spec.get("size_y_m"), path, "cloth.size_y_m", positive=True, high=MAX_CLOTH_SIZE_M)
     spacing = _number(spec.get("spacing_m", 0.015), path, "cloth.spacing_m", positive=True)
+    if max(sx, sy) / spacing + 1 > MAX_GRID_SIDE + 0.5:
+        raise _fail(path, "cloth.spacing_m", f"a spacing giving at most {MAX_GRID_SIDE} vertices along a side "
+                    f"(>= {max(sx, sy) / MAX_GRID_SIDE:.4g} m for this size)", spacing)
     return rectangle(sx, sy, spacing, name=f"rectangle_{sx:g}x{sy:g}m")
 
 
@@ -196,22 +285,71 @@ def _parse_encoding(spec: Any, path: Path) -> DepthEncoding:
     if not isinstance(spec, dict):
         raise _fail(path, "depth.encoding", "an encoding name or {values_per_m, table_value, step_m}", spec)
     step = spec.get("step_m")
-    return DepthEncoding("custom", _number(spec.get("values_per_m"), path, "depth.encoding.values_per_m", True),
-                         _number(spec.get("table_value"), path, "depth.encoding.table_value"),
-                         None if step is None else _number(step, path, "depth.encoding.step_m", True))
+    return DepthEncoding("custom", _number(spec.get("values_per_m"), path, "depth.encoding.values_per_m", True,
+                                           high=MAX_VALUES_PER_M),
+                         _number(spec.get("table_value"), path, "depth.encoding.table_value", low=0, high=255),
+                         None if step is None else _number(step, path, "depth.encoding.step_m", True, high=1.0))
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_JSON_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}:]')
+
+
+def _json_depth(text: str) -> int:
+    """The deepest nesting of arrays and objects in a JSON text (strings skipped), without parsing it."""
+    codes = np.frombuffer(_JSON_STRING.sub('""', text).encode("utf-8"), np.uint8)
+    steps = (np.isin(codes, (ord("["), ord("{"))).astype(np.int32)
+             - np.isin(codes, (ord("]"), ord("}"))).astype(np.int32))
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _deep_field(text: str, limit: int) -> str:
+    """The object keys on the way to the first point nested deeper than `limit` (a dotted field name)."""
+    stack: list[list[Any]] = []  # [bracket, key of the member being read]
+    last = None
+    for match in _JSON_TOKEN.finditer(text):
+        token = match.group()
+        if token[0] == '"':
+            last = token
+        elif token == ":":
+            if stack and stack[-1][0] == "{" and last is not None:
+                try:
+                    stack[-1][1] = json.loads(last)
+                except ValueError:
+                    stack[-1][1] = last
+        elif token in "[{":
+            stack.append([token, None])
+            if len(stack) > limit:
+                break
+        elif stack:
+            stack.pop()
+    keys = [str(key) for bracket, key in stack if bracket == "{" and key is not None]
+    return ".".join(keys) or "<top level>"
 
 
 def _read_json(path: Path) -> Any:
+    """A JSON file of at most MAX_JSON_BYTES, nested at most MAX_JSON_DEPTH deep (checked before parsing)."""
+    data = _read_bounded(path, MAX_JSON_BYTES)
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not valid JSON (not UTF-8 text: byte {data[exc.start]:#04x} at offset "
+                        f"{exc.start})") from None
+    if _json_depth(text) > MAX_JSON_DEPTH:
+        raise _fail(path, _deep_field(text, MAX_JSON_DEPTH), f"JSON nested at most {MAX_JSON_DEPTH} levels deep "
+                    "(the format needs 5)", "deeper nesting")
+    try:
+        return json.loads(text)
+    except ValueError as exc:  # JSONDecodeError, and integers past Python's digit limit
         raise DataError(f"{path}: not valid JSON ({exc})") from None
 
 
-def _array(value: Any, path: Path, name: str, shape: tuple[int | None, ...], allow_nan: bool = False) -> np.ndarray:
-    """A float array of the given shape (None = any length) from nested lists; null -> NaN if allowed."""
+def _array(value: Any, path: Path, name: str, shape: tuple[int | None, ...], allow_nan: bool = False,
+           max_rows: int | None = None, max_abs: float | None = MAX_COORD_M) -> np.ndarray:
+    """A float array of the given shape (None = any length, at most `max_rows` for the first axis) from
+    nested lists, every value within [-max_abs, max_abs]; null -> NaN if allowed."""
+    if max_rows is not None and isinstance(value, list) and len(value) > max_rows:
+        raise _fail(path, name, f"at most {max_rows} rows", f"{len(value)} rows")
     try:
         arr = np.array(value, dtype=np.float64) if not allow_nan else np.array(
             json.loads(json.dumps(value).replace("null", "NaN")), dtype=np.float64)
@@ -223,13 +361,22 @@ def _array(value: Any, path: Path, name: str, shape: tuple[int | None, ...], all
     bad = ~np.isfinite(arr) if not allow_nan else np.isinf(arr)
     if bad.any():
         raise _fail(path, name, "finite values" + (" or null" if allow_nan else ""))
+    if max_abs is not None and (np.abs(arr) > max_abs).any():
+        raise _fail(path, name, f"coordinates within [-{max_abs:g}, {max_abs:g}] m", float(np.nanmax(np.abs(arr))))
     return arr
 
 
 def _read_depth(path: Path, quantity: str, encoding: DepthEncoding | None, camera_height: float) -> np.ndarray:
-    """A depth file as heights above the table (m), -inf off cloth: `[H, W]` float64."""
-    if not path.is_file():
-        raise DataError(f"{path}: no such file")
+    """A depth file as heights above the table (m), -inf off cloth: `[H, W]` float64.
+
+    Both kinds are checked before their pixels are decoded: a `.png` by its mode and size, a `.npy`
+    by its header (`data.npy.read_npy`: 2-D, float, sides <= MAX_IMAGE_PX, no pickles)."""
+    try:
+        regular = stat.S_ISREG(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        raise DataError(f"{path}: no such file") from None
+    if not regular:
+        raise _fail(path, "file", "a regular file", "a folder or special file")
     if quantity == "encoded":
         if path.suffix.lower() != ".png":
             raise _fail(path, "depth", "a .png file for depth.quantity 'encoded'", path.suffix)
@@ -237,9 +384,17 @@ def _read_depth(path: Path, quantity: str, encoding: DepthEncoding | None, camer
 
         try:
             with Image.open(path) as im:
+                if im.format != "PNG":
+                    raise _fail(path, "format", "a PNG image", im.format)
+                if im.mode not in ("L", "RGB", "RGBA"):
+                    raise _fail(path, "mode", "an 8-bit grey (L) or RGB(A) image with equal colour channels", im.mode)
+                if max(im.size) > MAX_IMAGE_PX:
+                    raise _fail(path, "size", f"an image of at most {MAX_IMAGE_PX} x {MAX_IMAGE_PX} px", im.size)
                 raw = np.array(im)
+        except DataError:
+            raise
         except Exception as exc:  # PIL raises many kinds on broken files
-            raise DataError(f"{path}: not a readable PNG ({exc})") from None
+            raise _fail(path, "file", "a readable PNG image", str(exc)) from None
         if raw.dtype != np.uint8:
             raise _fail(path, "pixels", "8-bit values", str(raw.dtype))
         if raw.ndim == 3:
@@ -250,13 +405,7 @@ def _read_depth(path: Path, quantity: str, encoding: DepthEncoding | None, camer
     else:
         if path.suffix.lower() != ".npy":
             raise _fail(path, "depth", f"a .npy file for depth.quantity {quantity!r}", path.suffix)
-        try:
-            raw = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise DataError(f"{path}: not a readable .npy array ({exc})") from None
-        if raw.ndim != 2 or not np.issubdtype(raw.dtype, np.floating):
-            raise _fail(path, "array", "a 2-D float array [H, W]", f"{raw.dtype} {raw.shape}")
-        raw = raw.astype(np.float64)
+        raw = read_npy(path, ndim=2, max_side=MAX_IMAGE_PX, kinds="f", field_name="array").astype(np.float64)
         if np.isinf(raw).any():
             raise _fail(path, "array", "finite values or NaN for no cloth")
         heights = camera_height - raw if quantity == "distance_m" else raw
@@ -274,26 +423,29 @@ def _read_depth(path: Path, quantity: str, encoding: DepthEncoding | None, camer
 def _parse_action(spec: Any, path: Path, n_vertices: int, frame_dt: float) -> GripperTrajectory:
     if not isinstance(spec, dict):
         raise _fail(path, "action", "a mapping with grippers and settle_frames", spec)
-    dt = _number(spec.get("frame_dt", frame_dt), path, "action.frame_dt", positive=True)
-    settle = spec.get("settle_frames", 0)
-    if not isinstance(settle, int) or isinstance(settle, bool) or settle < 0:
-        raise _fail(path, "action.settle_frames", "an integer >= 0", settle)
+    dt = _number(spec.get("frame_dt", frame_dt), path, "action.frame_dt", low=FRAME_DT_RANGE_S[0],
+                 high=FRAME_DT_RANGE_S[1])
+    settle = _count(spec.get("settle_frames", 0), path, "action.settle_frames", 0, MAX_SETTLE_FRAMES)
     grippers = spec.get("grippers")
     if not isinstance(grippers, list) or not grippers:
         raise _fail(path, "action.grippers", "a non-empty list", grippers)
+    if len(grippers) > MAX_GRIPPERS:
+        raise _fail(path, "action.grippers", f"at most {MAX_GRIPPERS} grippers", f"{len(grippers)} grippers")
     pos, act, ver = [], [], []
     for g, grip in enumerate(grippers):
         name = f"action.grippers[{g}]"
         if not isinstance(grip, dict):
             raise _fail(path, name, "a mapping with vertices, positions_m, active", grip)
-        p = _array(grip.get("positions_m"), path, f"{name}.positions_m", (None, 3))
+        p = _array(grip.get("positions_m"), path, f"{name}.positions_m", (None, 3), max_rows=MAX_PROGRAMME_FRAMES)
         a = grip.get("active")
         if not isinstance(a, list) or len(a) != len(p) or not all(isinstance(x, bool) for x in a):
             raise _fail(path, f"{name}.active", f"{len(p)} booleans (one per frame of positions_m)")
         v = grip.get("vertices")
         if (not isinstance(v, list) or not v or not all(isinstance(i, int) and not isinstance(i, bool) for i in v)
-                or min(v) < 0 or max(v) >= n_vertices):
-            raise _fail(path, f"{name}.vertices", f"a non-empty list of vertex indices in [0, {n_vertices})", v)
+                or min(v) < 0 or max(v) >= n_vertices or len(set(v)) != len(v)):
+            shown = v if not isinstance(v, list) or len(v) <= 20 else f"a list of {len(v)} values"
+            raise _fail(path, f"{name}.vertices", f"a non-empty list of distinct vertex indices in [0, {n_vertices})",
+                        shown)
         pos.append(p); act.append(np.array(a, bool)); ver.append(np.array(v, np.int64))
     t = len(pos[0])
     if any(len(p) != t for p in pos) or t < 1:
@@ -309,9 +461,10 @@ def _parse_camera(spec: Any, path: Path, image_px: int) -> Registration:
     if not isinstance(spec, dict):
         raise _fail(path, "camera", "a mapping with centre_m, pixel_m, camera_height_m", spec)
     centre = _array(spec.get("centre_m"), path, "camera.centre_m", (2,))
-    pixel = _number(spec.get("pixel_m"), path, "camera.pixel_m", positive=True)
+    pixel = _number(spec.get("pixel_m"), path, "camera.pixel_m", positive=True, high=MAX_PIXEL_M)
     height = spec.get("camera_height_m")
-    height = math.inf if height is None else _number(height, path, "camera.camera_height_m", positive=True)
+    height = math.inf if height is None else _number(height, path, "camera.camera_height_m", positive=True,
+                                                     high=MAX_CAMERA_HEIGHT_M)
     return Registration(centre, pixel, image_px, height)
 
 
@@ -349,20 +502,52 @@ def _parse_labels(path: Path, episode: MeasuredEpisode, template: ClothTemplate,
             raise _fail(path, "tracks", "a mapping with frames and xyz_m", tr)
         frames = tr.get("frames")
         if not isinstance(frames, list) or not frames or not all(
-                isinstance(f, int) and not isinstance(f, bool) and f >= 1 for f in frames):
-            raise _fail(path, "tracks.frames", "a non-empty list of frame numbers >= 1", frames)
+                isinstance(f, int) and not isinstance(f, bool) and 1 <= f <= MAX_EPISODE_FRAMES for f in frames):
+            shown = frames if not isinstance(frames, list) or len(frames) <= 20 else f"a list of {len(frames)} values"
+            raise _fail(path, "tracks.frames", f"a non-empty list of frame numbers in [1, {MAX_EPISODE_FRAMES}]",
+                        shown)
         if sorted(set(frames)) != frames:
-            raise _fail(path, "tracks.frames", "strictly increasing frame numbers", frames)
+            shown = frames if len(frames) <= 20 else f"a list of {len(frames)} values"
+            raise _fail(path, "tracks.frames", "strictly increasing frame numbers", shown)
         if episode.trajectory is not None and frames[-1] > episode.n_frames:
             raise _fail(path, "tracks.frames", f"frames within the episode's {episode.n_frames}", frames[-1])
         episode.track_frames = np.array(frames, np.int64)
         episode.tracks_m = _array(tr.get("xyz_m"), path, "tracks.xyz_m", (len(frames), n_kp, 3), allow_nan=True)
 
 
+def _read_table(table: Path) -> list[tuple[int, dict[str, str]]]:
+    """The rows of ``episodes.csv`` with their line numbers (UTF-8, a BOM allowed; bounded in size and rows)."""
+    data = _read_bounded(table, MAX_CSV_BYTES).removeprefix(b"\xef\xbb\xbf")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:  # name the line and the column of the first bad byte
+        line = data[:exc.start].count(b"\n") + 1
+        start = data.rfind(b"\n", 0, exc.start) + 1
+        column = max(len(next(csv.reader([data[start:exc.start].decode("utf-8")]), [])), 1) - 1
+        header = next(csv.reader([data.split(b"\n", 1)[0].decode("utf-8", "replace")]), [])
+        name = header[column] if line > 1 and column < len(header) else f"column {column + 1}"
+        raise _fail(f"{table}:{line}", name, "UTF-8 text", f"byte {data[exc.start]:#04x}") from None
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    rows = []
+    try:
+        missing = [c for c in ("episode_id", "depth", "labels") if c not in (reader.fieldnames or [])]
+        if missing:
+            raise _fail(table, ",".join(missing), f"columns {COLUMNS[:3]} in the header", reader.fieldnames)
+        for row in reader:
+            if len(rows) == MAX_EPISODES:
+                raise _fail(table, "<rows>", f"at most {MAX_EPISODES} episodes", "more")
+            rows.append((reader.line_num, row))
+    except csv.Error as exc:  # e.g. a field past the csv module's size limit; line_num counts the lines read before
+        raise _fail(f"{table}:{reader.line_num + 1}", "<row>", "a CSV row of the documented columns", str(exc)) from None
+    if not rows:
+        raise _fail(table, "<rows>", "at least one episode")
+    return rows
+
+
 def load_measured(root: str | Path) -> MeasuredSet:
     """Read and validate a measured folder (format in the module docstring); errors name file and field."""
     root = Path(root)
-    meta_path = root / "measured.json"
+    meta_path = _inside(root, "measured.json", str(root), "measured.json")
     meta = _read_json(meta_path)
     if not isinstance(meta, dict):
         raise _fail(meta_path, "<top level>", "a JSON object", type(meta).__name__)
@@ -382,36 +567,31 @@ def load_measured(root: str | Path) -> MeasuredSet:
         raise _fail(meta_path, "depth.quantity", f"one of {QUANTITIES}", quantity)
     encoding = _parse_encoding(depth.get("encoding"), meta_path) if quantity == "encoded" else None
     cam_h = depth.get("camera_height_m", AUTHORS_CAMERA_HEIGHT_EDGES * template.longest_edge)
-    cam_h = math.inf if cam_h is None else _number(cam_h, meta_path, "depth.camera_height_m", positive=True)
+    cam_h = math.inf if cam_h is None else _number(cam_h, meta_path, "depth.camera_height_m", positive=True,
+                                                   high=MAX_CAMERA_HEIGHT_M)
     if quantity == "distance_m" and math.isinf(cam_h):
         raise _fail(meta_path, "depth.camera_height_m", "a finite height for depth.quantity 'distance_m'")
     noise = meta.get("noise") or {}
     if not isinstance(noise, dict):
         raise _fail(meta_path, "noise", "a mapping with depth_sigma_m and/or keypoint_sigma_m", noise)
-    sig_d = None if noise.get("depth_sigma_m") is None else _number(noise["depth_sigma_m"], meta_path,
-                                                                     "noise.depth_sigma_m", positive=True)
-    sig_k = None if noise.get("keypoint_sigma_m") is None else _number(noise["keypoint_sigma_m"], meta_path,
-                                                                        "noise.keypoint_sigma_m", positive=True)
-    frame_dt = _number(meta.get("frame_dt", FRAME_DT), meta_path, "frame_dt", positive=True)
+    sig_d = None if noise.get("depth_sigma_m") is None else _number(
+        noise["depth_sigma_m"], meta_path, "noise.depth_sigma_m", positive=True, high=MAX_NOISE_SIGMA_M)
+    sig_k = None if noise.get("keypoint_sigma_m") is None else _number(
+        noise["keypoint_sigma_m"], meta_path, "noise.keypoint_sigma_m", positive=True, high=MAX_NOISE_SIGMA_M)
+    frame_dt = _number(meta.get("frame_dt", FRAME_DT), meta_path, "frame_dt", low=FRAME_DT_RANGE_S[0],
+                       high=FRAME_DT_RANGE_S[1])
     tier = meta.get("tier", "")
     if tier not in TIERS:
         raise _fail(meta_path, "tier", f"one of {TIERS[:-1]}", tier)
 
-    table = root / "episodes.csv"
-    if not table.is_file():
-        raise DataError(f"{table}: no such file")
-    with table.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in ("episode_id", "depth", "labels") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise _fail(table, ",".join(missing), f"columns {COLUMNS[:3]} in the header", reader.fieldnames)
-        rows = list(reader)
-    if not rows:
-        raise _fail(table, "<rows>", "at least one episode")
-    episodes, seen = [], set()
-    for n, row in enumerate(rows, start=2):
+    table = _inside(root, "episodes.csv", str(root), "episodes.csv")
+    rows = _read_table(table)
+    episodes, seen, pixels, size = [], set(), 0, None
+    for n, row in rows:
         where = f"{table}:{n}"
         eid = (row.get("episode_id") or "").strip()
+        if len(eid) > MAX_ID_CHARS:
+            raise _fail(where, "episode_id", f"at most {MAX_ID_CHARS} characters", f"{len(eid)} characters")
         if not _ID.match(eid):
             raise _fail(where, "episode_id", "letters, digits and _-. only", eid)
         if eid in seen:
@@ -426,10 +606,18 @@ def load_measured(root: str | Path) -> MeasuredSet:
         ep = MeasuredEpisode(eid, split, row_tier)
         depth_file = (row.get("depth") or "").strip()
         if depth_file:
-            ep.heights_m = _read_depth(root / depth_file, quantity, encoding, cam_h)
+            ep.heights_m = _read_depth(_inside(root, depth_file, where, "depth"), quantity, encoding, cam_h)
+            if size is not None and ep.heights_m.shape != size:
+                raise _fail(where, "depth", f"images of one size ({size[0]} x {size[1]} px, as the first)",
+                            ep.heights_m.shape)
+            size = ep.heights_m.shape
+            pixels += ep.heights_m.size
+            if pixels > MAX_TOTAL_PIXELS:
+                raise _fail(where, "depth", f"at most {MAX_TOTAL_PIXELS} pixels in all images of a folder",
+                            f"{pixels} up to this row")
         labels_file = (row.get("labels") or "").strip()
         if labels_file:
-            _parse_labels(root / labels_file, ep, template, kind == "paired", frame_dt)
+            _parse_labels(_inside(root, labels_file, where, "labels"), ep, template, kind == "paired", frame_dt)
         elif kind == "paired":
             raise _fail(where, "labels", "a labels file for a paired episode")
         if ep.heights_m is None and kind == "unpaired":
@@ -437,9 +625,6 @@ def load_measured(root: str | Path) -> MeasuredSet:
         if ep.heights_m is None and ep.keypoints_m is None and ep.tracks_m is None:
             raise _fail(where, "depth", "an image, keypoints or tracks (an episode measured nothing)")
         episodes.append(ep)
-    sizes = {e.heights_m.shape for e in episodes if e.heights_m is not None}
-    if len(sizes) > 1:
-        raise _fail(table, "depth", "images of one size", sorted(sizes))
     return MeasuredSet(root, kind, template, episodes, sig_d, sig_k, frame_dt, tier, cam_h, meta)
 
 
