@@ -350,3 +350,23 @@ def test_the_tiny_folders_are_valid(tmp_path):
     png = write_folder(tmp_path / "png", "unpaired", n=4)
     png_depth("L")(png)
     assert load_measured(png).image_px == 8
+
+
+# --- the analyses' own checks of a folder (after it loads) ------------------------------------
+def test_a_paired_folder_without_two_train_and_two_test_episodes_is_refused(tmp_path):
+    folder = write_folder(tmp_path / "measured", "paired", n=2)
+    _assert_refused(tmp_path, folder, "episodes.csv", "split", "at least 2 train and 2 test")
+
+
+@pytest.mark.parametrize("n, image_px, words", [(4, 180, "a multiple of the analysis size"), (2, 8, "at least 4 images")])
+def test_an_unpaired_folder_the_analysis_cannot_use_is_refused(tmp_path, n, image_px, words):
+    folder = write_folder(tmp_path / "measured", "unpaired", n=n)
+    _assert_refused(tmp_path, folder, "episodes.csv", "depth", words, image_px=image_px)
+
+
+@pytest.mark.parametrize("kind", ["paired", "unpaired"])
+def test_unknown_causes_are_an_input_error(tmp_path, kind):
+    from trtm_bench.errors import InputError
+
+    folder = write_folder(tmp_path / "measured", kind, n=4)
+    _assert_refused(tmp_path, folder, "--causes", None, "nope", error=InputError, causes=["nope"])

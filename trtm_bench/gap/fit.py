@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from trtm_bench.data.shards import DataError
+from trtm_bench.errors import InputError
 from trtm_bench.gap.causes import Cause, current_values, make_causes
 from trtm_bench.gap.forward import (
     EpisodeSimulator,
@@ -137,7 +139,8 @@ def split_episodes(measured: MeasuredSet, seed: int = 0, test_fraction: float = 
         n_test = max(1, int(round(test_fraction * len(splits))))
         test, train = np.sort(order[:n_test]), np.sort(order[n_test:])
     if len(train) < 2 or len(test) < 2:
-        raise ValueError(f"{measured.root}: need at least 2 train and 2 test episodes, got {len(train)} and {len(test)}")
+        raise DataError(f"{measured.root / 'episodes.csv'}: field 'split': expected at least 2 train and 2 test "
+                        f"episodes, got {len(train)} and {len(test)}")
     return train, test
 
 
@@ -185,7 +188,7 @@ class PairedAnalysis:
         self.library = make_causes(self.base)
         unknown = sorted(set(causes or []) - set(self.library))
         if unknown:
-            raise ValueError(f"unknown cause(s) {unknown}; expected some of {sorted(self.library)}")
+            raise InputError(f"--causes: unknown cause(s) {unknown}; expected some of {sorted(self.library)}")
         self.candidates = [self.library[c] for c in (causes or self.library)]
         self.grid_n, self.fine_n, self.alpha = int(grid_n), int(fine_n), float(alpha)
         self.max_causes, self.n_boot = int(max_causes), int(n_boot)

@@ -28,6 +28,8 @@ from tqdm import tqdm
 
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.tiers import simulate_tier
+from trtm_bench.data.shards import DataError
+from trtm_bench.errors import InputError
 from trtm_bench.gap.causes import Cause, make_causes
 from trtm_bench.gap.forward import ModelSpec
 from trtm_bench.gap.measured import MeasuredSet
@@ -147,7 +149,8 @@ def measured_heights(measured: MeasuredSet, image_px: int) -> np.ndarray:
     stack = np.stack([e.heights_m for e in measured.episodes])
     px = stack.shape[-1]
     if px % image_px:
-        raise ValueError(f"{measured.root}: image side {px} px is not a multiple of the analysis size {image_px}")
+        raise DataError(f"{measured.root / 'episodes.csv'}: field 'depth': expected images whose side is a multiple "
+                        f"of the analysis size (--image-px {image_px}), got {px} px")
     return downsample(stack, px // image_px)
 
 
@@ -165,7 +168,8 @@ class UnpairedAnalysis:
         names = list(causes or UNPAIRED_CAUSES)
         bad = sorted(set(names) - set(UNPAIRED_CAUSES))
         if bad:
-            raise ValueError(f"cause(s) {bad} cannot be fitted without actions; expected some of {UNPAIRED_CAUSES}")
+            raise InputError(f"--causes: cause(s) {bad} cannot be fitted without actions; expected some of "
+                             f"{UNPAIRED_CAUSES}")
         self.candidates = [lib[n] for n in names]
         self.grid_n, self.alpha, self.n_boot = int(grid_n), float(alpha), int(n_boot)
         self.rng = np.random.default_rng(seed)
@@ -175,7 +179,8 @@ class UnpairedAnalysis:
         self.meas_stats = bank(self.meas, self.sim.pixel)
         n = len(self.meas)
         if n < 4:
-            raise ValueError(f"{measured.root}: need at least 4 images for an unpaired analysis, got {n}")
+            raise DataError(f"{measured.root / 'episodes.csv'}: field 'depth': expected at least 4 images for an "
+                            f"unpaired analysis, got {n}")
         order = np.random.default_rng(seed).permutation(n)
         self.test, self.train = np.sort(order[: n // 2]), np.sort(order[n // 2:])
         scale = np.nanstd(self.meas_stats, axis=0)
