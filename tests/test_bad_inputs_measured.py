@@ -370,3 +370,81 @@ def test_unknown_causes_are_an_input_error(tmp_path, kind):
 
     folder = write_folder(tmp_path / "measured", kind, n=4)
     _assert_refused(tmp_path, folder, "--causes", None, "nope", error=InputError, causes=["nope"])
+
+
+# --- 4. extension.yaml and cloth_params.yaml -------------------------------------------------
+GOOD_EXTENSION = """named_causes: [thickness]
+cloth: {thickness: 0.004}
+gripper: {slip: 0.1}
+sensor: {depth_scale: 0.01, depth_offset_m: 0.0, tilt_x: 0.0, tilt_y: 0.0,
+         noise: {name: depth_dependent, a_m: 0.001, b_per_m2: 0.004, d0_m: 0.0}}
+"""
+
+EXTENSIONS = [
+    ("missing file", None, None, "no such file"),
+    ("a folder", "DIR", "file", "regular"),
+    ("non-UTF-8", b"cloth: {thickness: \xff}\n", "file", "UTF-8"),
+    ("YAML syntax error", b"cloth: [thickness: 0.004\n", None, "line 1"),
+    ("deeply nested flow", b"cloth: " + b"[" * 5000 + b"]" * 5000 + b"\n", None, "nesting deeper than 8"),
+    ("deeply nested blocks", "".join(" " * i + "a:\n" for i in range(400)).encode(), None, "nesting deeper than 8"),
+    ("aliases", b"a: &a [1, 2]\nb: [*a, *a]\n", None, "alias"),
+    ("a python tag", b"cloth: !!python/object/apply:os.system ['echo hi']\n", None, "python/object"),
+    ("sensor a list", b"sensor: [1, 2]\n", "sensor", "a mapping"),
+    ("sensor.noise a string", b"sensor: {noise: abc}\n", "sensor.noise", "a mapping"),
+    ("slip .nan", b"gripper: {slip: .nan}\n", "gripper.slip", "finite"),
+    ("slip 5", b"gripper: {slip: 5}\n", "gripper.slip", "[0, 0.999]"),
+    ("slip true", b"gripper: {slip: true}\n", "gripper.slip", "a number"),
+    ("tilt 1e300", b"sensor: {tilt_x: 1.0e+300}\n", "sensor.tilt_x", "[-1, 1]"),
+    ("thickness .inf", b"cloth: {thickness: .inf}\n", "cloth.thickness", "finite"),
+    ("thickness '1e999'", b"cloth: {thickness: '1e999'}\n", "cloth.thickness", "finite"),
+    ("thickness negative", b"cloth: {thickness: -0.001}\n", "cloth.thickness", "> 0"),
+    ("cloth a list", b"cloth: [1]\n", "cloth", "a mapping"),
+    ("top level a list", b"- 1\n", "<top level>", "a mapping"),
+    ("2 MiB", b"a: '" + b"x" * (2 << 20) + b"'\n", "file", "at most 1048576 bytes"),
+]
+
+
+@pytest.mark.parametrize("name, content, field, words", EXTENSIONS, ids=[c[0] for c in EXTENSIONS])
+def test_bad_extension_files_are_refused(tmp_path, name, content, field, words):
+    from trtm_bench.gap.extend import generation_model
+
+    path = tmp_path / "extension.yaml"
+    if content == "DIR":
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    before = _snapshot(tmp_path)
+    with pytest.raises(DataError) as err:
+        generation_model(extension=path)
+    message = str(err.value)
+    assert str(path) in message and words in message, message
+    if field is not None:
+        assert f"'{field}'" in message, message
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("content, field, words", [
+    (b"cloth: {thickness: .inf}\n", "cloth.thickness", "finite"),
+    (b"thickness: [" + b"[" * 5000 + b"]" * 5000 + b"]\n", None, "nesting deeper than 8"),
+    (b"\xff\xfe", "file", "UTF-8"),
+])
+def test_bad_cloth_params_files_are_refused(tmp_path, content, field, words):
+    from trtm_bench.gap.extend import generation_model
+
+    path = tmp_path / "cloth_params.yaml"
+    path.write_bytes(content)
+    with pytest.raises(DataError) as err:
+        generation_model(cloth_params=path)
+    message = str(err.value)
+    assert str(path) in message and words in message and (field is None or f"'{field}'" in message), message
+
+
+def test_a_good_extension_and_numeric_strings_are_read(tmp_path):
+    """YAML 1.1 reads `5e-3` (no dot) as a string; a number written so is still taken."""
+    from trtm_bench.gap.extend import generation_model
+
+    (tmp_path / "extension.yaml").write_text(GOOD_EXTENSION)
+    model = generation_model(extension=tmp_path / "extension.yaml")
+    assert model["params"].thickness == 0.004 and model["slip"] == 0.1
+    (tmp_path / "cloth_params.yaml").write_text("cloth:\n  thickness: 5e-3\n")
+    assert generation_model(cloth_params=tmp_path / "cloth_params.yaml")["params"].thickness == 0.005
