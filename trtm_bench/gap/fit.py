@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
 from trtm_bench.gap.causes import Cause, current_values, make_causes
 from trtm_bench.gap.forward import (
@@ -138,8 +139,8 @@ def split_episodes(measured: MeasuredSet, seed: int = 0, test_fraction: float = 
         n_test = max(1, int(round(test_fraction * len(splits))))
         test, train = np.sort(order[:n_test]), np.sort(order[n_test:])
     if len(train) < 2 or len(test) < 2:
-        raise InputError(f"{measured.root}: need at least 2 train and 2 test episodes, got {len(train)} and "
-                         f"{len(test)}")
+        raise DataError(f"{measured.root / 'episodes.csv'}: field 'split': expected at least 2 train and 2 test "
+                        f"episodes, got {len(train)} and {len(test)}")
     return train, test
 
 
