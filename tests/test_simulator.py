@@ -372,3 +372,19 @@ def test_compression_ratio_one_is_the_symmetric_spring(small_square):
         ClothParams(compression_ratio=0.0)
     sim = ClothSimulator(small_square)
     assert sim.spring_constants()["compress"] == sim.spring_constants()["stretch"]
+
+
+@pytest.mark.parametrize("backend", ["kernel", "torch"])
+def test_rest_scale_gives_a_smaller_cloth_at_rest(small_square, backend):
+    sim = ClothSimulator(small_square, ClothParams(rest_scale=0.96), backend=backend)
+    x0 = sim.rest_state(1)
+    assert np.allclose(edge_strain(x0, small_square), -0.04)
+    empty = GripperTrajectory(np.zeros((1, 0, 0, 3)), np.zeros((1, 0, 0), bool), np.zeros((1, 0, 1), np.int64),
+                              settle_frames=48)
+    r = sim.run(x0, empty)
+    assert r.ok.all()
+    # At rest at its own size: it neither moves nor springs back to the template's.
+    assert np.abs(r.vertices - x0).max() < 1e-6
+    assert np.allclose(edge_strain(r.vertices, small_square), -0.04, atol=1e-5)
+    with pytest.raises(ValueError, match="rest_scale"):
+        ClothParams(rest_scale=0.2)

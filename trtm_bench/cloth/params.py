@@ -51,6 +51,10 @@ class ClothParams:
             not damped).
         air_drag: drag coefficient C_d of the cloth surface moving along its normal (dimensionless);
             the force per area is 0.5 * rho_air * C_d * |v_n| v_n.
+        rest_scale: the cloth's rest size as a fraction of its template's (dimensionless, in [0.5, 1.5]):
+            its springs' rest lengths and its flat start are the template's scaled by this in the
+            plane, its mass is the template's. 1 is the template's size; below 1 a cloth whose weave
+            is drawn in, as the authors' Blender cloth is (its flattest samples' edges are ~3 % short).
         thickness: cloth thickness, m; layers keep this distance and the mid-surface rests at
             thickness / 2 above the table.
         friction: Coulomb friction coefficient cloth-table.
@@ -68,6 +72,7 @@ class ClothParams:
     damping: float = 1.0
     internal_damping: float = 20.0
     air_drag: float = 1.0
+    rest_scale: float = 1.0
     thickness: float = 0.005
     friction: float = 0.6
     self_friction: float = 0.4
@@ -88,6 +93,9 @@ class ClothParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"ClothParams.{name}: expected >= 0, got {getattr(self, name)!r}")
+        if not 0.5 <= self.rest_scale <= 1.5:
+            raise ValueError(f"ClothParams.rest_scale: expected a fraction of the template's size in [0.5, 1.5], "
+                             f"got {self.rest_scale!r}")
 
     def replace(self, **changes: Any) -> "ClothParams":
         """Return a copy with some fields changed."""

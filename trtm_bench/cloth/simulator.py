@@ -126,6 +126,10 @@ class ClothSimulator:
             raise ValueError(f"profile: counts the compiled CPU kernel's cycles, not the {self.backend!r} backend's")
         self.profile = bool(profile)
         self.reset_profile()
+        # The cloth at rest: the template scaled in the plane by `rest_scale` (1: the template itself).
+        scale = self.params.rest_scale
+        self.rest_vertices = template.vertices_rest * np.array([scale, scale, 1.0])
+        self.spacing = (template.spacing[0] * scale, template.spacing[1] * scale)
         self.masses = lumped_masses(template, self.params)
         self.inv_mass = 1.0 / self.masses
         self.vert_tris = vertex_triangles(template)
@@ -159,8 +163,8 @@ class ClothSimulator:
     # --- derived stiffness --------------------------------------------------------------------
     def spring_constants(self) -> dict[str, float]:
         """Per-constraint stiffnesses (N/m) from the material parameters."""
-        p, t = self.params, self.template
-        dx, dy = t.spacing
+        p = self.params
+        dx, dy = self.spacing
         return {
             "stretch": p.stretch_stiffness,
             "compress": p.stretch_stiffness * p.compression_ratio,
@@ -173,9 +177,9 @@ class ClothSimulator:
         }
 
     def rest_state(self, batch_size: int, height: float | None = None) -> np.ndarray:
-        """Flat rest vertices lying on the table (or at `height`): `[B, V, 3]`."""
+        """Flat rest vertices (the template at `rest_scale`) lying on the table (or at `height`): `[B, V, 3]`."""
         z = self.params.table_height + self.params.thickness / 2 if height is None else height
-        verts = self.template.vertices_rest + np.array([0.0, 0.0, z])
+        verts = self.rest_vertices + np.array([0.0, 0.0, z])
         return np.repeat(verts[None], batch_size, axis=0)
 
     def run(self, vertices: np.ndarray, trajectory: GripperTrajectory,
@@ -205,13 +209,13 @@ class ClothSimulator:
         builds = np.zeros(b, dtype=np.int64)
         p, t, s = self.params, self.template, self.step
         k = self.spring_constants()
-        dx, dy = t.spacing
+        dx, dy = self.spacing
         # One group of cloths per thread; within a group, a lane whose cloth ends takes the next.
         n_groups = min(b, numba.get_num_threads())
         cycles = np.zeros((n_groups, len(_kernels.SECTIONS)), dtype=np.int64)
         with numba.parallel_chunksize(1):
             _kernels.run_batch(
-                x, v, self.inv_mass, t.vertices_rest, t.layers, t.rows, t.cols, dx, dy,
+                x, v, self.inv_mass, self.rest_vertices, t.layers, t.rows, t.cols, dx, dy,
                 t.faces, self.vert_tris, t.stitches, self.seam_vertex,
                 trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
                 s.frame_dt, int(s.substeps), k["stretch"], k["compress"], k["shear"], k["bend_warp"], k["bend_weft"],

@@ -62,11 +62,11 @@ class TierBatch:
 
 
 def initial_state(sim: ClothSimulator, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """A flat cloth on the table, centred, turned by a uniform yaw."""
+    """A flat cloth at its rest size on the table, centred, turned by a uniform yaw."""
     yaw = float(rng.uniform(0, 2 * np.pi))
     c, s = np.cos(yaw), np.sin(yaw)
     rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    x = sim.template.vertices_rest @ rot.T
+    x = sim.rest_vertices @ rot.T
     x[:, 2] += sim.params.table_height + sim.params.thickness / 2
     return x, yaw
 

@@ -151,7 +151,7 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
     B, V = x_np.shape[0], x_np.shape[1]
     L, R, C = t.layers, t.rows, t.cols
     k = sim.spring_constants()
-    dx, dy = t.spacing
+    dx, dy = sim.spacing
     h = st.frame_dt / st.substeps
     h2 = h * h
     a_stretch, a_shear = 1.0 / (k["stretch"] * h2), 1.0 / (k["shear"] * h2)
@@ -168,7 +168,7 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
     vel = torch.tensor(v_np, dtype=dtype, device=dev)
     inv_mass = torch.tensor(sim.inv_mass, dtype=dtype, device=dev)
     w = inv_mass.expand(B, V).clone()
-    rest = torch.tensor(t.vertices_rest, dtype=dtype, device=dev)
+    rest = torch.tensor(sim.rest_vertices, dtype=dtype, device=dev)
     gpos = torch.tensor(traj.positions, dtype=dtype, device=dev)
     gact = torch.tensor(traj.active, device=dev)
     gver = torch.tensor(traj.vertices, device=dev)
