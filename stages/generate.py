@@ -27,9 +27,9 @@ def main() -> None:
     except (KeyError, TypeError) as exc:
         raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, generate)")
     try:
-        model = generation_model(gen.get("cloth_params"), gen.get("extension"))
+        model = generation_model(gen.get("cloth_params"), gen.get("extension"), gen.get("cloth_model"))
     except (OSError, ValueError) as exc:
-        raise SystemExit(f"{args.params}: generate.cloth_params / generate.extension: {exc}") from None
+        raise SystemExit(f"{args.params}: generate.cloth_params / extension / cloth_model: {exc}") from None
     generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),
                   seed=int(base["seed"]), shard_size=int(profile["shard_size"]), batch=int(profile["batch"]),
                   template=gen.get("template", "template_square"), **model, device=gen.get("device", "cpu"),

@@ -23,3 +23,17 @@ def test_bad_values_name_the_field(tmp_path):
     path.write_text("stiffness: 3\n")
     with pytest.raises(ValueError, match=r"bad\.yaml.*unknown cloth parameter.*stiffness"):
         ClothParams.load(path)
+
+
+def test_named_cloth_models_and_the_generation_model():
+    from trtm_bench.cloth.params import CLOTH_MODELS, cloth_model
+    from trtm_bench.errors import InputError
+    from trtm_bench.gap.extend import generation_model
+
+    assert cloth_model("symmetric") == ClothParams()
+    assert generation_model(cloth_model="blender_fit")["params"] == CLOTH_MODELS["blender_fit"]
+    assert CLOTH_MODELS["blender_fit"].rest_scale < 1
+    with pytest.raises(InputError, match="cloth model 'nylon'"):
+        cloth_model("nylon")
+    with pytest.raises(InputError, match="give one"):
+        generation_model(cloth_params="a.yaml", cloth_model="blender_fit")

@@ -89,7 +89,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from trtm_bench.data.generate import generate_tier
     from trtm_bench.gap.extend import generation_model
 
-    model = generation_model(args.cloth_params, args.extension)
+    model = generation_model(args.cloth_params, args.extension, args.cloth_model)
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
                              batch=args.batch, template=args.template, **model, job=args.shard,
                              device=args.device, executor=args.executor, ray_address=args.ray_address,
@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--batch", type=_positive, default=32, help="cloths simulated together")
     gen.add_argument("--template", choices=sorted(TEMPLATES), default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
+    gen.add_argument("--cloth-model", default=None, metavar="NAME",
+                     help="a named cloth model of cloth/params.py CLOTH_MODELS (default: symmetric, the ClothParams "
+                          "defaults; blender_fit: calibrated towards the authors' Blender samples)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu")

@@ -127,6 +127,29 @@ class ClothParams:
         return cls.from_dict(values, source=str(path))
 
 
+# Named cloth models (`trtm-bench generate --cloth-model NAME`, params `generate.cloth_model`).
+# symmetric: the registration to the real template square with symmetric springs at the template's
+#   size, the defaults of `ClothParams` (the model every set before the Blender calibration used).
+# blender_fit: towards the authors' Blender samples (reports/calibration/), levers chosen on the fit half
+#   of their 60 test meshes (`gap.calibration.split_halves(60, seed=0)`), the held-out half reported
+#   apart: a cloth 4.3 % smaller at rest (their fit half's median edge is 4.27 % short of the template),
+#   bending x0.1, table friction 1.0, thickness 8 mm. It brings coverage, heights, layers and bending
+#   towards theirs, not their spread of edge lengths (their 10th percentile is 22 % short, ours 4.5 %).
+CLOTH_MODELS: dict[str, ClothParams] = {
+    "symmetric": ClothParams(),
+    "blender_fit": ClothParams(bend_rigidity_warp=4.0e-6, bend_rigidity_weft=4.0e-6, friction=1.0, rest_scale=0.957,
+                               thickness=0.008),
+}
+
+
+def cloth_model(name: str) -> ClothParams:
+    """The named cloth model of `CLOTH_MODELS`."""
+    try:
+        return CLOTH_MODELS[name]
+    except KeyError:
+        raise InputError(f"cloth model {name!r}: expected one of {sorted(CLOTH_MODELS)}") from None
+
+
 @dataclass(frozen=True)
 class StepParams:
     """Time stepping of the solver.

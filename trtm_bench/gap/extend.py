@@ -205,18 +205,23 @@ def load_cloth_params(path: str | Path) -> ClothParams:
     return _cloth_params(data, path, "")
 
 
-def generation_model(cloth_params: str | Path | None = None, extension: str | Path | None = None
-                     ) -> dict[str, Any]:
+def generation_model(cloth_params: str | Path | None = None, extension: str | Path | None = None,
+                     cloth_model: str | None = None) -> dict[str, Any]:
     """The model `data.generate.generate_tier` simulates: keyword arguments `params`, `slip` and
-    `calibration`, from a ClothParams YAML, an ``extension.yaml``, or neither (the defaults).
-    Giving both is an error: the extension carries its own cloth layer."""
+    `calibration`, from a ClothParams YAML, an ``extension.yaml``, a named cloth model
+    (`cloth.params.CLOTH_MODELS`), or none of them (the defaults). Giving more than one is an error:
+    each carries its own cloth layer."""
+    from trtm_bench.cloth.params import cloth_model as named_model
     from trtm_bench.render.sensor import Calibration
 
-    if cloth_params and extension:
-        raise InputError(f"--cloth-params {cloth_params} and --extension {extension}: give one, the extension "
-                         "carries its own cloth parameters")
+    given = [f"--{k} {v}" for k, v in (("cloth-params", cloth_params), ("extension", extension),
+                                       ("cloth-model", cloth_model)) if v]
+    if len(given) > 1:
+        raise InputError(f"{' and '.join(given)}: give one, each carries its own cloth parameters")
     if extension:
         spec = load_extension(extension)
         return {"params": spec.params, "slip": spec.slip, "calibration": spec.calibration}
+    if cloth_model:
+        return {"params": named_model(cloth_model), "slip": 0.0, "calibration": Calibration()}
     return {"params": load_cloth_params(cloth_params) if cloth_params else ClothParams(), "slip": 0.0,
             "calibration": Calibration()}
