@@ -312,3 +312,15 @@ def test_calibrate_compare_writes_report(tmp_path):
     (other / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DataError, match="larger_square"):
         main(["calibrate", "compare", str(other), "--measured", str(tmp_path / "target"), "--out", str(out)])
+
+
+def test_the_gap_analysis_refuses_a_meshes_folder_by_name(tmp_path):
+    import json
+
+    from trtm_bench.data.shards import DataError
+    from trtm_bench.gap.measured import FORMAT, VERSION, load_measured
+
+    (tmp_path / "measured.json").write_text(json.dumps({"format": FORMAT, "version": VERSION, "kind": "meshes",
+                                                        "cloth": "template_square", "units": "m"}))
+    with pytest.raises(DataError, match="kind.*calibrate compare"):
+        load_measured(tmp_path)

@@ -556,6 +556,10 @@ def load_measured(root: str | Path) -> MeasuredSet:
     if meta.get("version") != VERSION:
         raise _fail(meta_path, "version", str(VERSION), meta.get("version"))
     kind = meta.get("kind")
+    if kind == "meshes":
+        raise _fail(meta_path, "kind", f"one of {KINDS} for the gap analysis (a meshes folder of final cloth meshes "
+                                       "is read by gap.meshes.load_measured_meshes and `trtm-bench calibrate "
+                                       "compare`; docs/measured_meshes.md)", kind)
     if kind not in KINDS:
         raise _fail(meta_path, "kind", f"one of {KINDS}", kind)
     template = parse_cloth(meta.get("cloth"), meta_path)
