@@ -85,6 +85,7 @@ def test_bad_shards_are_named(tmp_path):
         generate_tier("crumple", 1, tmp_path)
 
 
+@pytest.mark.slow  # starting a local Ray takes minutes on 2 cores
 def test_ray_executor_makes_the_same_bytes(tmp_path):
     ray = pytest.importorskip("ray")
     local, remote = tmp_path / "local", tmp_path / "ray"

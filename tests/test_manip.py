@@ -396,7 +396,7 @@ def _check_run(out, n_actions: int, dual: bool) -> list[dict]:
     return rows
 
 
-def test_dual_arm_trials_gt(tmp_path, querying):
+def test_dual_arm_trials_gt(tmp_path, querying, capsys):
     out = tmp_path / "flat"
     args = ["trial", "dual-arm", "--target", "flat", "--mesh", "gt", "--count", "2", "--tiers", "drag",
             "--querying", str(querying), "--out", str(out)]
@@ -407,8 +407,8 @@ def test_dual_arm_trials_gt(tmp_path, querying):
     # a rerun finds every trial done; another spec is not mixed into the same folder
     before = (out / "trials.csv").read_text()
     assert main(args) == 0 and (out / "trials.csv").read_text() == before
-    with pytest.raises(ValueError, match="another spec"):
-        main(args[:3] + ["triangle"] + args[4:])
+    assert main(args[:3] + ["triangle"] + args[4:]) == 2
+    assert "another spec" in capsys.readouterr().err
 
 
 def read_groups_chosen(out) -> bool:
@@ -437,6 +437,7 @@ def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
     assert read_mcap(out / "episodes" / "drag" / "00000.mcap").message_counts["/meshes/reconstructed"] == 2
 
 
+@pytest.mark.slow  # the robot's IK for every candidate of every trial
 def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
     out = tmp_path / "rollout"
     assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
@@ -455,18 +456,21 @@ def test_rollout_dual_arm_trials_with_the_robot(tmp_path, querying, capsys):
     spec = json.loads((out / "spec.json").read_text())
     assert spec["candidates"] == 2 and spec["variants"] == [{"forward": 0.10}] and spec["partial_levels"] == 1
     assert spec["tip_levels"] == 1
-    with pytest.raises(ValueError, match="another spec"):  # other candidates are not resumed into it
-        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
-              "--variant", "forward=0.10", "--partial-levels", "1", "--tip-levels", "1", "--count", "2",
-              "--tiers", "drag", "--querying", str(querying), "--out", str(out)])
-    with pytest.raises(ValueError, match="another spec"):  # nor other flings or other partly visible pairs
-        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-              "--partial-levels", "1", "--tip-levels", "1", "--count", "2", "--tiers", "drag",
-              "--querying", str(querying), "--out", str(out)])
-    with pytest.raises(ValueError, match="another spec"):  # nor without the tips
-        main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
-              "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
-              "--querying", str(querying), "--out", str(out)])
+    # other candidates are not resumed into it
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "3",
+                 "--variant", "forward=0.10", "--partial-levels", "1", "--tip-levels", "1", "--count", "2",
+                 "--tiers", "drag", "--querying", str(querying), "--out", str(out)]) == 2
+    assert "another spec" in capsys.readouterr().err
+    # nor other flings or other partly visible pairs
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
+                 "--partial-levels", "1", "--tip-levels", "1", "--count", "2", "--tiers", "drag",
+                 "--querying", str(querying), "--out", str(out)]) == 2
+    assert "another spec" in capsys.readouterr().err
+    # nor without the tips
+    assert main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--candidates", "2",
+                 "--variant", "forward=0.10", "--partial-levels", "1", "--count", "2", "--tiers", "drag",
+                 "--querying", str(querying), "--out", str(out)]) == 2
+    assert "another spec" in capsys.readouterr().err
     for bad, why in (("forward", "FIELD=VALUE"), ("reach=0.1", "unknown FlingRanges")):
         with pytest.raises(SystemExit):
             main(["trial", "dual-arm", "--target", "rectangle", "--policy", "rollout", "--variant", bad,

@@ -55,7 +55,7 @@ def _list(robot_executor) -> dict:
             "targets": {"triangle": {"levels": [[list(p) for p in G.DIAGONAL_CORNERS]]}}}
 
 
-def test_dual_arm_trial_with_the_robot_logs_joints_and_robot_metrics(tmp_path, robot):
+def test_dual_arm_trial_with_the_robot_logs_joints_and_robot_metrics(tmp_path, robot, capsys):
     from trtm_bench.log.read import mcap_messages, read_mcap
 
     q = tmp_path / "q.json"
@@ -94,9 +94,9 @@ def test_dual_arm_trial_with_the_robot_logs_joints_and_robot_metrics(tmp_path, r
     assert "/joint_states" not in read_mcap(free / "episodes" / "drag" / "00000.mcap").message_counts
     # a list ordered for the robot is refused by trials without it
     q.write_text(json.dumps(_list(robot)))
-    with pytest.raises(SystemExit, match="pick_order"):
-        main(["trial", "dual-arm", "--target", "triangle", "--count", "1", "--tiers", "drag", "--no-robot",
-              "--querying", str(q), "--out", str(tmp_path / "x")])
+    assert main(["trial", "dual-arm", "--target", "triangle", "--count", "1", "--tiers", "drag", "--no-robot",
+                 "--querying", str(q), "--out", str(tmp_path / "x")]) == 2
+    assert "pick_order" in capsys.readouterr().err
 
 
 def test_the_cloth_follows_the_reached_not_the_commanded_gripper(sim, template, robot):
