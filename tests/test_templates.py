@@ -43,7 +43,7 @@ def test_sizes_of_table1():
     assert get_template("smaller_square").size_x == pytest.approx(0.25)
     assert get_template("larger_square").size_x == pytest.approx(0.40)
     rect = get_template("rectangle")
-    assert sorted([rect.size_x, rect.size_y]) == pytest.approx([0.25, 0.30])
+    assert (rect.size_x, rect.size_y) == pytest.approx((0.30, 0.20))  # the paper's Fig. 6, the flat real image
 
 
 def test_shirt_is_two_sewn_layers():

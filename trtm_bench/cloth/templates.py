@@ -195,7 +195,7 @@ def square(side: float = 0.30, resolution: int = 21, name: str = "template_squar
     return ClothTemplate(name=name, rows=resolution, cols=resolution, size_x=side, size_y=side)
 
 
-def rectangle(size_x: float = 0.30, size_y: float = 0.25, spacing: float = 0.015,
+def rectangle(size_x: float = 0.30, size_y: float = 0.20, spacing: float = 0.015,
               name: str = "rectangle") -> ClothTemplate:
     """A rectangle with grid spacing close to `spacing` in both directions."""
     cols = max(3, int(round(size_x / spacing)) + 1)
@@ -212,12 +212,14 @@ def shirt(size_x: float = 0.30, size_y: float = 0.40, spacing: float = 0.015, th
                          layer_gap=thickness, seams=("left", "right", "top"), neck_fraction=0.35)
 
 
-# The cloths of the paper's Table 1 (sizes from the release README).
+# The cloths of the paper's Table 1 (sizes from the release README; the rectangle's from the paper's Fig. 6
+# caption, 0.20 m x 0.30 m, which its flat real image bears out: 481 x 339 px at the registration's 480 px
+# for the long side, i.e. 0.30 x 0.21 m, where the release README's 0.25 m would give 400 px).
 TEMPLATES = {
     "template_square": lambda: square(0.30, 21, "template_square"),
     "smaller_square": lambda: square(0.25, 21, "smaller_square"),
     "larger_square": lambda: square(0.40, 21, "larger_square"),
-    "rectangle": lambda: rectangle(0.30, 0.25, 0.015, "rectangle"),
+    "rectangle": lambda: rectangle(0.30, 0.20, 0.015, "rectangle"),
     "shirt": lambda: shirt(0.30, 0.40, 0.015, 0.006, "shirt"),
 }
 
