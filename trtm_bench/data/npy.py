@@ -12,22 +12,19 @@ structured dtypes are always refused. Every refusal is a `DataError` naming the 
 from __future__ import annotations
 
 import os
-import stat
 import tokenize
 from pathlib import Path
 
 import numpy as np
 from numpy.lib import format as npy_format
 
-from trtm_bench.data.shards import DataError
+from trtm_bench.data.checks import field_error, regular_file
 
 # The header of a .npy array of a plain dtype is under 200 bytes; numpy's own default bound is 10000.
 MAX_HEADER_BYTES = 10_000
 
 
-def _fail(path: Path, field_name: str, expected: str, got: object = None) -> DataError:
-    tail = "" if got is None else f", got {got!r}"
-    return DataError(f"{path}: field '{field_name}': expected {expected}{tail}")
+_fail = field_error
 
 
 def read_npy_header(path: str | Path) -> tuple[tuple[int, ...], np.dtype, bool, int]:
@@ -37,13 +34,8 @@ def read_npy_header(path: str | Path) -> tuple[tuple[int, ...], np.dtype, bool, 
     magic string or header is not a `.npy` header of version 1.0 or 2.0.
     """
     path = Path(path)
-    try:
-        info = os.stat(path)
-    except (OSError, ValueError):
-        raise DataError(f"{path}: no such file") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise _fail(path, "file", "a regular .npy file", "a folder" if stat.S_ISDIR(info.st_mode) else "a special file")
-    if info.st_size == 0:
+    size = regular_file(path, "a regular .npy file")
+    if size == 0:
         raise _fail(path, "file", "a .npy array", "an empty file (0 bytes)")
     with open(path, "rb") as fh:
         try:

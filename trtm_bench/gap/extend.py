@@ -25,14 +25,13 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
-import os
-import stat
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from trtm_bench.cloth.params import ClothParams
+from trtm_bench.data.checks import field_error, regular_file
 from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
 from trtm_bench.gap.forward import ModelSpec
@@ -78,9 +77,7 @@ def write_extension(out: str | Path, spec: ModelSpec, named: list[str], depth_si
     return {"cloth_params": cloth, "extension": ext}
 
 
-def _fail(path: Path, field_name: str, expected: str, got: Any = None) -> DataError:
-    tail = "" if got is None else f", got {got!r}"
-    return DataError(f"{path}: field '{field_name}': expected {expected}{tail}")
+_fail = field_error
 
 
 class _BoundedSafeLoader(yaml.SafeLoader):
@@ -106,14 +103,7 @@ class _BoundedSafeLoader(yaml.SafeLoader):
 def read_yaml(path: str | Path) -> Any:
     """The plain data of a small YAML file from outside (module docstring); errors name the file."""
     path = Path(path)
-    try:
-        info = os.stat(path)
-    except (OSError, ValueError):
-        raise DataError(f"{path}: no such file") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise _fail(path, "file", "a regular YAML file", "a folder or special file")
-    if info.st_size > MAX_YAML_BYTES:
-        raise _fail(path, "file", f"at most {MAX_YAML_BYTES} bytes", f"{info.st_size} bytes")
+    regular_file(path, "a regular YAML file", MAX_YAML_BYTES)
     with open(path, "rb") as fh:
         data = fh.read(MAX_YAML_BYTES + 1)
     try:

@@ -86,6 +86,7 @@ from trtm_bench.cloth.templates import (
     square,
 )
 from trtm_bench.cloth.trajectory import FRAME_DT, GripperTrajectory
+from trtm_bench.data.checks import field_error, regular_file
 from trtm_bench.data.npy import read_npy
 from trtm_bench.data.shards import DataError
 from trtm_bench.render.depth import DepthEncoding, get_encoding
@@ -186,9 +187,7 @@ class MeasuredSet:
         return registered_view(self.template, px, self.camera_height_m / self.template.longest_edge)
 
 
-def _fail(path: Path | str, field_name: str, expected: str, got: Any = None) -> DataError:
-    tail = "" if got is None else f", got {got!r}"
-    return DataError(f"{path}: field '{field_name}': expected {expected}{tail}")
+_fail = field_error
 
 
 def _number(value: Any, path: Path | str, name: str, positive: bool = False, low: float | None = None,
@@ -221,14 +220,7 @@ def _count(value: Any, path: Path | str, name: str, low: int, high: int) -> int:
 
 def _read_bounded(path: Path, max_bytes: int) -> bytes:
     """The bytes of a regular file of at most `max_bytes` (a folder, FIFO or device is refused unread)."""
-    try:
-        info = os.stat(path)
-    except (OSError, ValueError):
-        raise DataError(f"{path}: no such file") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise _fail(path, "file", "a regular file", "a folder" if stat.S_ISDIR(info.st_mode) else "a special file")
-    if info.st_size > max_bytes:
-        raise _fail(path, "file", f"at most {max_bytes} bytes", f"{info.st_size} bytes")
+    regular_file(path, "a regular file", max_bytes)
     with open(path, "rb") as fh:
         data = fh.read(max_bytes + 1)
     if len(data) > max_bytes:

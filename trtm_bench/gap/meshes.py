@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from trtm_bench.cloth.templates import ClothTemplate
+from trtm_bench.data.checks import field_error
 from trtm_bench.data.shards import DataError
 from trtm_bench.gap.measured import FORMAT, QUANTITIES, TIERS, VERSION, parse_cloth
 from trtm_bench.render.depth import ENCODINGS
@@ -82,9 +83,7 @@ class MeasuredMeshes:
         return len(self.names)
 
 
-def _fail(where: Path | str, field_name: str, expected: str, got: Any = None) -> DataError:
-    tail = "" if got is None else f", got {got!r}"
-    return DataError(f"{where}: field '{field_name}': expected {expected}{tail}")
+_fail = field_error
 
 
 def _read_json(path: Path) -> Any:
