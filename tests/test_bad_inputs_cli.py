@@ -149,7 +149,7 @@ CASES = {
     "generate --cloth-params unknown field": (["generate", "--tier", "drop", "--count", "2", "--out", "gen",
                                                "--cloth-params", "unknown.yaml"], ["unknown.yaml", "stiffnes"]),
     "generate --cloth-params a folder": (["generate", "--tier", "drop", "--count", "2", "--out", "gen",
-                                          "--cloth-params", "folder"], ["folder", "Is a directory"]),
+                                          "--cloth-params", "folder"], ["folder", "regular YAML file"]),
     "generate --extension sensor not a mapping": (["generate", "--tier", "drop", "--count", "2", "--out", "gen",
                                                    "--extension", "ext.yaml"], ["ext.yaml", "sensor", "mapping"]),
     "stats no data": (["stats", "folder"], ["folder", "manifest.json"]),

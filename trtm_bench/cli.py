@@ -19,37 +19,22 @@ def _ints(text: str) -> tuple[int, ...]:
     return values
 
 
-def _count(text: str) -> int:
-    """An integer >= 0 (a number of samples)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
+def _checked(cast, ok, expected: str):
+    """An argparse type: `cast(text)` when `ok` holds for it, else an error saying `expected`."""
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+    return parse
 
 
-def _positive(text: str) -> int:
-    """An integer >= 1 (a size, a batch, a number of epochs)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
-
-
-def _rate(text: str) -> float:
-    """A finite number > 0 (a learning rate)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
+_count = _checked(int, lambda v: v >= 0, "an integer >= 0")  # a number of samples
+_positive = _checked(int, lambda v: v >= 1, "an integer >= 1")  # a size, a batch, a number of epochs
+_rate = _checked(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")  # a learning rate
 
 
 def _words(text: str) -> tuple[str, ...]:

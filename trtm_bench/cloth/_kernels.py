@@ -360,25 +360,15 @@ def _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2):
 
 @njit(inline="always", error_model="numpy")
 def _distance_lanes(x, inv_w, i, j, rest, alpha_t, n_l):
-    for l in range(n_l):
-        dx0 = x[i, 0, l] - x[j, 0, l]
-        dx1 = x[i, 1, l] - x[j, 1, l]
-        dx2 = x[i, 2, l] - x[j, 2, l]
-        length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
-        wsum = inv_w[i, l] + inv_w[j, l]
-        skip = length < _EPS_LENGTH or wsum == _ZERO
-        lam = -(length - rest) / (wsum + alpha_t)
-        s = lam / (_ONE if skip else length)
-        if skip:
-            s = _ZERO
-        _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
+    # A symmetric distance constraint (the same compliance stretched or compressed).
+    _spring_lanes(x, inv_w, i, j, rest, alpha_t, alpha_t, n_l)
 
 
 @njit(inline="always", error_model="numpy")
 def _spring_lanes(x, inv_w, i, j, rest, alpha_t, alpha_c, n_l):
-    # A structural spring: compliance alpha_t when stretched, alpha_c when shorter than rest (a cloth
-    # that buckles below the grid's resolution shortens under compression; alpha_c == alpha_t is the
-    # symmetric spring, the same arithmetic as `_distance_lanes`).
+    # A spring: compliance alpha_t when stretched, alpha_c when shorter than rest (a cloth that
+    # buckles below the grid's resolution shortens under compression); alpha_c == alpha_t is the
+    # symmetric distance constraint.
     for l in range(n_l):
         dx0 = x[i, 0, l] - x[j, 0, l]
         dx1 = x[i, 1, l] - x[j, 1, l]
