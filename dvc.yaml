@@ -86,8 +86,6 @@ stages:
     deps:
       - stages/train.py
       - trtm_bench/__init__.py
-      - trtm_bench/bench/__init__.py
-      - trtm_bench/bench/model.py
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py
@@ -166,7 +164,6 @@ stages:
       deps:
         - stages/ablation.py
         - trtm_bench/__init__.py
-        - trtm_bench/bench
         - trtm_bench/cloth
         - trtm_bench/data
         - trtm_bench/errors.py
@@ -348,7 +345,6 @@ stages:
     deps:
       - stages/gap_downstream.py
       - trtm_bench/__init__.py
-      - trtm_bench/bench
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py

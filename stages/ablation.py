@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from trtm_bench.bench.model import CONFIGS
+from trtm_bench.model.configs import CONFIGS
 from trtm_bench.io import atomic_write_json
 from trtm_bench.model.ablation import VARIANTS, run
 from trtm_bench.model.train import train_config_from_params

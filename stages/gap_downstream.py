@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from trtm_bench.bench.model import CONFIGS
+from trtm_bench.model.configs import CONFIGS
 from trtm_bench.gap.downstream import run_downstream, write_downstream_report
 from trtm_bench.model.train import train_config_from_params
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from trtm_bench.bench.model import CONFIGS
+from trtm_bench.model.configs import CONFIGS
 from trtm_bench.model.train import train, train_config_from_params
 
 

@@ -46,7 +46,7 @@ def tiny_gnn_forward() -> dict[str, np.ndarray]:
     """The tiny reconstruction network, initialised from seed 0, on a fixed ramp image: `[441, 3]`."""
     import torch
 
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.model.gnn import TemplateGNN
 
     cfg = CONFIGS["tiny"]

@@ -59,7 +59,7 @@ def _depth_png(path: Path, side: int = 64, width: int | None = None) -> Path:
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     """A tiny, untrained reconstruction checkpoint (the test is of the files, not of the model)."""
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.model.gnn import TemplateGNN
     from trtm_bench.model.train import save_checkpoint
 
@@ -154,7 +154,7 @@ CASES = {
                                                    "--extension", "ext.yaml"], ["ext.yaml", "sensor", "mapping"]),
     "stats no data": (["stats", "folder"], ["folder", "manifest.json"]),
     "train --lr nan": (["train", "--data", "folder", "--out", "model", "--lr", "nan"], ["--lr", "finite"]),
-    "train no data": (["train", "--data", "folder", "--out", "model", "--profile", "tiny"],
+    "train no data": (["train", "--data", "folder", "--out", "model", "--model", "tiny"],
                       ["folder", "manifest.json"]),
     "reconstruct no images": (["reconstruct", "folder", "--checkpoint", "garbage.pt", "--out", "rec"],
                               ["folder", "depth PNG"]),

@@ -82,7 +82,7 @@ def test_random_pairs_and_vcd_samples_of_each_cloth_come_from_its_own_stream(tem
 
 def test_networks_see_each_cloth_as_if_it_were_alone(template, one_thread):
     """The value network's values and the GNN's mesh of a cloth do not depend on the cloths beside it."""
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.manip.observe import ReconstructionSource
     from trtm_bench.manip.value_net import FlingValueNet, ValueNetPolicy, network_input
     from trtm_bench.model.gnn import TemplateGNN

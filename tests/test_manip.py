@@ -418,7 +418,7 @@ def read_groups_chosen(out) -> bool:
 
 
 def test_dual_arm_trials_re_with_a_tiny_random_model(tmp_path, querying):
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.model.gnn import TemplateGNN
     from trtm_bench.model.train import save_checkpoint
 

@@ -106,7 +106,7 @@ def test_two_processes_under_torchrun_train_as_one(tiny_set, tmp_path):
 
     import torch
 
-    args = ["train", "--data", str(tiny_set), "--profile", "tiny", "--epochs", "1", "--batch", "4",
+    args = ["train", "--data", str(tiny_set), "--model", "tiny", "--epochs", "1", "--batch", "4",
             "--lr", "3e-3"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     one, two = tmp_path / "one", tmp_path / "two"

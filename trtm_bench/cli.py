@@ -112,19 +112,19 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.model.train import TrainConfig, train
 
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch, lr=args.lr, seed=args.seed,
                       augment=not args.no_train_aug, noise=None if args.no_noise else "two_scale")
-    model_cfg = dataclasses.replace(CONFIGS[args.profile], attention=not args.no_attention)
+    model_cfg = dataclasses.replace(CONFIGS[args.model], attention=not args.no_attention)
     metrics = train(args.data, args.out, model_cfg, cfg, device=args.device)
     print(f"{args.out}: epoch {metrics.get('epoch')}, best val vertex L1 {metrics.get('best_val_vertex_l1'):.4f}")
     return 0
 
 
 def cmd_ablation(args: argparse.Namespace) -> int:
-    from trtm_bench.bench.model import CONFIGS
+    from trtm_bench.model.configs import CONFIGS
     from trtm_bench.model.ablation import REFERENCE, run
     from trtm_bench.model.train import TrainConfig
     from trtm_bench.model.tune import TuneConfig
@@ -134,7 +134,7 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     out = args.out or f"data/models/ablation/{variant}"
     result = args.result or f"data/eval/{variant}.json"
     record = run(variant, out, result, data=args.data, reference=args.reference,
-                 model_cfg=CONFIGS[args.profile], train_cfg=cfg, release=args.release,
+                 model_cfg=CONFIGS[args.model], train_cfg=cfg, release=args.release,
                  labels=args.labels, tune_cfg=TuneConfig(steps=args.tune_steps, seed=args.seed),
                  tune_epochs=args.tune_epochs, eval_limit=args.limit)
     for name, src in record["sources"].items():
@@ -216,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)")
     tr.add_argument("--data", default="data/synthetic")
     tr.add_argument("--out", default="data/models/reconstruction")
-    tr.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
+    tr.add_argument("--model", "--profile", dest="model", choices=("tiny", "cpu", "paper"), default="cpu",
+                    help="the network's preset of model/configs.py (default cpu; --profile is its older name)")
     tr.add_argument("--epochs", type=_positive, default=30)
     tr.add_argument("--batch", type=_positive, default=32)
     tr.add_argument("--lr", type=_rate, default=1e-4)
@@ -239,7 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--labels", default=None, help="imported keypoint labels of the real images")
     ab.add_argument("--out", default=None, help="model folder (default data/models/ablation/VARIANT)")
     ab.add_argument("--result", default=None, help="evaluation JSON (default data/eval/VARIANT.json)")
-    ab.add_argument("--profile", choices=("tiny", "cpu", "paper"), default="cpu", help="model config")
+    ab.add_argument("--model", "--profile", dest="model", choices=("tiny", "cpu", "paper"), default="cpu",
+                    help="the network's preset of model/configs.py (default cpu; --profile is its older name)")
     ab.add_argument("--epochs", type=_positive, default=30)
     ab.add_argument("--batch", type=_positive, default=32)
     ab.add_argument("--lr", type=_rate, default=1e-4)

@@ -10,18 +10,10 @@ import torch
 from tqdm import tqdm
 
 from trtm_bench.cloth.templates import square
-from trtm_bench.model.gnn import GNNConfig, TemplateGNN
+from trtm_bench.model.configs import CONFIGS
+from trtm_bench.model.gnn import TemplateGNN
 from trtm_bench.model.infer import predict, render_observation
 from trtm_bench.render.registration import template_unit_m
-
-# The paper's network, and a smaller one that trains on 2 CPU cores.
-CONFIGS = {
-    "paper": GNNConfig(),
-    "cpu": GNNConfig(backbone_depth=18, image_size=128, width=64, encoder_hidden=128, steps=8),
-    # For smoke runs and tests: trains in seconds, learns little.
-    "tiny": GNNConfig(backbone_depth=18, backbone_width=8, image_size=64, width=16, encoder_hidden=32,
-                      decoder_hidden=32, steps=2),
-}
 
 
 def _median_ms(fn, reps: int) -> float:
