@@ -11,7 +11,8 @@ import torch
 from trtm_bench.data.generate import generate_tier
 from trtm_bench.model.ablation import VARIANTS, get_variant, prepare, run
 from trtm_bench.model.gnn import GNNConfig
-from trtm_bench.model.train import TrainConfig, load_checkpoint, train
+from trtm_bench.model.checkpoint import load_checkpoint
+from trtm_bench.model.train import TrainConfig, train
 from trtm_bench.model.tune import TuneConfig
 
 TINY = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16, encoder_hidden=16,

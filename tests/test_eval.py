@@ -370,7 +370,7 @@ def test_tune_by_optimising_refines_before_the_metrics(tiny_world):
 def test_bad_inputs_are_named(tiny_world, tmp_path):
     from trtm_bench.data.shards import DataError
     from trtm_bench.eval.evaluate import evaluate, load_label_sets
-    from trtm_bench.model.train import CheckpointError
+    from trtm_bench.model.checkpoint import CheckpointError
     from trtm_bench.report.tables import ResultError, load_result
 
     bad = tmp_path / "bad.pt"

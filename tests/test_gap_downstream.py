@@ -16,7 +16,8 @@ from trtm_bench.gap.downstream import downstream_markdown, paired_gain, run_down
 from trtm_bench.gap.extend import write_extension
 from trtm_bench.gap.forward import ModelSpec
 from trtm_bench.model.gnn import GNNConfig
-from trtm_bench.model.train import TrainConfig, load_checkpoint, train
+from trtm_bench.model.checkpoint import load_checkpoint
+from trtm_bench.model.train import TrainConfig, train
 
 TINY = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16, encoder_hidden=16,
                  decoder_hidden=16, steps=2)

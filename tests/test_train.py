@@ -9,7 +9,8 @@ import pytest
 
 from trtm_bench.data.generate import generate_tier
 from trtm_bench.model.gnn import GNNConfig
-from trtm_bench.model.train import CheckpointError, TrainConfig, load_checkpoint, train
+from trtm_bench.model.checkpoint import CheckpointError, load_checkpoint
+from trtm_bench.model.train import TrainConfig, train
 
 TINY = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16, encoder_hidden=16,
                  decoder_hidden=16, steps=2)

@@ -129,17 +129,9 @@ def _sha256(path: Path) -> str:
 
 def load_model(checkpoint: str | Path):
     """Returns the network of a checkpoint (loaded with `weights_only=True`), in eval mode, and its record."""
-    from trtm_bench.model.gnn import GNNConfig, TemplateGNN
-    from trtm_bench.model.train import load_checkpoint
+    from trtm_bench.model.checkpoint import load_model as load_network
 
-    ck = load_checkpoint(checkpoint)
-    try:
-        cfg = GNNConfig(**ck["model_config"])
-    except TypeError as exc:
-        raise DataError(f"{checkpoint}: field 'model_config': not a GNNConfig ({exc})") from exc
-    model = TemplateGNN(cfg)
-    model.load_state_dict(ck["model"])
-    model.eval()
+    model, cfg, ck = load_network(checkpoint)
     record = {"path": str(checkpoint), "sha256": _sha256(Path(checkpoint)), "epoch": ck.get("epoch"),
               "model_config": ck["model_config"]}
     return model, cfg, record

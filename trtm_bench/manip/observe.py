@@ -124,14 +124,10 @@ class ReconstructionSource:
 
     @classmethod
     def from_checkpoint(cls, path: str, template: ClothTemplate, **kwargs) -> ReconstructionSource:
-        """A source whose model is loaded from a training checkpoint (`model.train.load_checkpoint`)."""
-        from trtm_bench.model.gnn import GNNConfig, TemplateGNN
-        from trtm_bench.model.train import load_checkpoint
+        """A source whose model is loaded from a training checkpoint (`model.checkpoint.load_model`)."""
+        from trtm_bench.model.checkpoint import load_model
 
-        ck = load_checkpoint(path)
-        model = TemplateGNN(GNNConfig(**ck["model_config"]), template)
-        model.load_state_dict(ck["model"])
-        return cls(model, template, **kwargs)
+        return cls(load_model(path, template)[0], template, **kwargs)
 
     def __call__(self, vertices: np.ndarray, rng: Streams) -> View:
         """The view of cloths `vertices [B, V, 3]`; `rng`: the sensor noise's (see `render_observation`)."""

@@ -27,7 +27,8 @@ from typing import Any
 import torch
 
 from trtm_bench.model.gnn import GNNConfig, TemplateGNN
-from trtm_bench.model.train import TrainConfig, load_checkpoint, save_checkpoint, train
+from trtm_bench.model.checkpoint import load_model
+from trtm_bench.model.train import TrainConfig, save_checkpoint, train
 from trtm_bench.model.tune import TuneConfig, tune_by_training
 
 log = logging.getLogger(__name__)
@@ -65,12 +66,7 @@ def get_variant(key: str) -> Variant:
 
 
 def _model_from(checkpoint: Path) -> tuple[TemplateGNN, GNNConfig, dict[str, Any]]:
-    ck = load_checkpoint(checkpoint)
-    cfg = GNNConfig(**ck["model_config"])
-    model = TemplateGNN(cfg)
-    model.load_state_dict(ck["model"])
-    model.eval()
-    return model, cfg, ck
+    return load_model(checkpoint)
 
 
 def measured_images(release: str | Path, image_size: int, cloth: str = "template_square",

@@ -15,9 +15,9 @@ from tqdm import tqdm
 from trtm_bench.cloth.templates import square
 from trtm_bench.data.shards import DataError
 from trtm_bench.io import atomic_write_bytes, atomic_write_text
-from trtm_bench.model.gnn import GNNConfig, TemplateGNN
+from trtm_bench.model.gnn import TemplateGNN
 from trtm_bench.model.infer import predict
-from trtm_bench.model.train import CheckpointError, load_checkpoint
+from trtm_bench.model.checkpoint import load_model
 from trtm_bench.render.registration import template_units_to_metres
 from trtm_bench.render.visibility import visibility
 
@@ -60,14 +60,7 @@ def _load_image(path: Path, size: int) -> torch.Tensor:
 
 
 def _load_model(checkpoint: str | Path) -> TemplateGNN:
-    ck = load_checkpoint(checkpoint)
-    try:
-        model = TemplateGNN(GNNConfig(**ck["model_config"]))
-        model.load_state_dict(ck["model"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a checkpoint of something else
-        raise CheckpointError(f"{checkpoint}: field model_config/model: expected a TemplateGNN and its weights "
-                              f"({type(exc).__name__}: {exc})") from exc
-    return model.eval()
+    return load_model(checkpoint)[0]
 
 
 def _move_into(tmp: Path, out: Path) -> None:

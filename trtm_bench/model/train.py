@@ -21,8 +21,8 @@ from tqdm import tqdm
 from trtm_bench.cloth.templates import square
 from trtm_bench.data import schema
 from trtm_bench.data.loaders import collate, load_dataset
-from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from trtm_bench.model.checkpoint import CHECKPOINT_VERSION, load_checkpoint
 from trtm_bench.model.gnn import GNNConfig, TemplateGNN
 from trtm_bench.model.losses import keypoint_loss, vertex_loss
 from trtm_bench.model.symmetry import reindex_to_closest_rotation
@@ -30,7 +30,6 @@ from trtm_bench.render.registration import metres_to_template_units
 from trtm_bench.render.sensor import make_sensor
 
 log = logging.getLogger(__name__)
-CHECKPOINT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -66,20 +65,6 @@ def train_config_from_params(params: dict[str, Any]) -> TrainConfig:
                        lr_decay_every=int(profile.get("lr_decay_every", tr["lr_decay_every"])),
                        keypoint_weight=float(tr["keypoint_weight"]), seed=int(base["seed"]),
                        augment=bool(tr["augment"]), noise=tr.get("noise"))
-
-
-class CheckpointError(InputError):
-    """A checkpoint file is unreadable, truncated or from another model config."""
-
-
-def _load_failure(exc: BaseException) -> str:
-    """One line saying why `torch.load` refused a file: the unpickler's own reason, not torch's advice to
-    load it unsafely."""
-    text = str(exc)
-    if "WeightsUnpickler error:" in text:
-        text = text.split("WeightsUnpickler error:", 1)[1].split("Check the documentation", 1)[0]
-        return f"not plain tensors and numbers: {' '.join(text.split())}"
-    return " ".join(text.split()) or type(exc).__name__
 
 
 def _noisy(batch: dict[str, Any], sensor, seed: int, epoch: int, indices: list[int]) -> dict[str, Any]:
@@ -142,20 +127,6 @@ def save_checkpoint(path: Path, model: TemplateGNN, opt, epoch: int, best: float
                 "train_config": _resumable(train_cfg, data_id, init_id) if train_cfg else {},
                 "model": model.state_dict(), "optimizer": opt.state_dict()}, buf)
     atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: str | Path, cfg: GNNConfig | None = None) -> dict[str, Any]:
-    """Load a checkpoint safely (`weights_only=True`); errors name the file and what is wrong."""
-    path = Path(path)
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # truncated zip, not a torch file, unsafe content
-        raise CheckpointError(f"{path}: not a readable checkpoint ({_load_failure(exc)})") from exc
-    if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: expected a checkpoint of version {CHECKPOINT_VERSION}")
-    if cfg is not None and ck.get("model_config") != asdict(cfg):
-        raise CheckpointError(f"{path}: model_config {ck.get('model_config')} differs from the requested {asdict(cfg)}")
-    return ck
 
 
 # Training keeps every shard of its split in memory when the decoded samples take at most this much;
