@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from trtm_bench.data.generate import generate_tier
-from trtm_bench.model.ablation import VARIANTS, get_variant, prepare, run
+from trtm_bench.eval.ablation import VARIANTS, get_variant, prepare, run
 from trtm_bench.model.gnn import GNNConfig
 from trtm_bench.model.checkpoint import load_checkpoint
 from trtm_bench.model.train import TrainConfig, train

@@ -280,7 +280,7 @@ def test_comparison_finds_the_shifted_set():
 
 
 def test_calibrate_compare_writes_report(tmp_path):
-    from trtm_bench.gap.calibration_cli import main
+    from trtm_bench.report.calibration_cli import main
 
     _write_folder(tmp_path / "target", {f"t{k}": x for k, x in enumerate(_crumples(8, 0, 0.004))})
     _tiny_tier(tmp_path / "before" / "drop", _crumples(6, 1, 0.03))

@@ -238,10 +238,13 @@ def _label(images: Path, out: Path) -> None:
 
 
 def _cli(argv: list[str]) -> int:
-    from trtm_bench.eval.cli import register
+    from trtm_bench.eval.cli import register as register_evaluate
+    from trtm_bench.report.cli import register as register_report
 
     parser = argparse.ArgumentParser()
-    register(parser.add_subparsers(dest="command", required=True))
+    sub = parser.add_subparsers(dest="command", required=True)
+    register_evaluate(sub)
+    register_report(sub)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -125,7 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_ablation(args: argparse.Namespace) -> int:
     from trtm_bench.model.configs import CONFIGS
-    from trtm_bench.model.ablation import REFERENCE, run
+    from trtm_bench.eval.ablation import REFERENCE, run
     from trtm_bench.model.train import TrainConfig
     from trtm_bench.model.tune import TuneConfig
 
@@ -158,9 +158,10 @@ _COMMANDS = (
     "trtm_bench.manip.cli",           # trial dual-arm | single-arm
     "trtm_bench.robot.cli",           # robot urdf | check
     "trtm_bench.log.cli",             # view, episodes
-    "trtm_bench.eval.cli",            # evaluate, report tables
+    "trtm_bench.eval.cli",            # evaluate
+    "trtm_bench.report.cli",          # report tables
     "trtm_bench.gap.cli",             # gap
-    "trtm_bench.gap.calibration_cli", # calibrate compare
+    "trtm_bench.report.calibration_cli",  # calibrate compare | release-meshes
 )
 
 

@@ -30,9 +30,10 @@ def _dotted(root: Path, file: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imported_modules(file: Path, root: Path) -> set[str]:
+def imported_modules(file: Path, root: Path, with_packages: bool = True) -> set[str]:
     """Dotted names of the `trtm_bench` modules `file` imports (a `from m import x` gives `m`, and
-    `m.x` where `x` is a module)."""
+    `m.x` where `x` is a module; with `with_packages` False, a `from m import x` of modules only gives
+    the modules `m.x`, not the package `m` whose `__init__` Python runs first)."""
     tree = ast.parse(file.read_bytes(), filename=str(file))
     here = _dotted(root, file) if file.is_relative_to(root) else ""
     is_pkg = file.name == "__init__.py"
@@ -50,8 +51,10 @@ def imported_modules(file: Path, root: Path) -> set[str]:
                 module = node.module or ""
             if module.split(".")[0] != PACKAGE:
                 continue
-            found.add(module)
-            found.update(f"{module}.{a.name}" for a in node.names if _module_file(root, f"{module}.{a.name}"))
+            subs = {f"{module}.{a.name}" for a in node.names if _module_file(root, f"{module}.{a.name}")}
+            if with_packages or len(subs) < len(node.names):
+                found.add(module)
+            found.update(subs)
     return found
 
 

@@ -25,10 +25,7 @@ from numba import njit, prange
 from numba.core import types
 from numba.extending import intrinsic
 
-# Status codes per cloth.
-STATUS_OK = 0
-STATUS_NONFINITE = 1
-STATUS_EXPLODED = 2
+from trtm_bench.cloth.result import STATUS_EXPLODED, STATUS_NONFINITE, STATUS_OK  # status codes per cloth
 
 # Parts of a frame timed by `run_batch(..., profile=True)`, in the order of its `cycles` columns; "other"
 # is the rest of the kernel (grasps and releases, lanes taking new cloths, the rest test).

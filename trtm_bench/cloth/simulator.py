@@ -18,13 +18,13 @@ from __future__ import annotations
 import copy
 import logging
 import platform
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 from trtm_bench.cloth import _kernels
 from trtm_bench.cloth.params import AIR_DENSITY_KG_M3, ClothParams, StepParams
+from trtm_bench.cloth.result import SimResult
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.trajectory import GripperTrajectory
 
@@ -35,28 +35,6 @@ CAN_PROFILE = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 
 STATUS_NAMES = {_kernels.STATUS_OK: "ok", _kernels.STATUS_NONFINITE: "non-finite",
                 _kernels.STATUS_EXPLODED: "exploded"}
-
-
-@dataclass
-class SimResult:
-    """What a batch of episodes ended in.
-
-    Shapes: vertices, velocities `[B, V, 3]` (m, m/s); frames, status, max_contacts `[B]`;
-    rebuilds `[B]`: how often the self-collision candidate list was rebuilt (the compiled kernel
-    only; None from the torch path).
-    """
-
-    vertices: np.ndarray
-    velocities: np.ndarray
-    frames: np.ndarray
-    status: np.ndarray
-    max_contacts: np.ndarray
-    rebuilds: np.ndarray | None = None
-
-    @property
-    def ok(self) -> np.ndarray:
-        """`[B]` bool: the episode finished with finite, unexploded state."""
-        return self.status == _kernels.STATUS_OK
 
 
 def lumped_masses(template: ClothTemplate, params: ClothParams) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from trtm_bench.cloth.params import AIR_DENSITY_KG_M3
+from trtm_bench.cloth.result import SimResult
 
 
 def _distance(a, b, wa, wb, rest, alpha, alpha_c=None):
@@ -143,7 +144,6 @@ def exclusion_mask(sim) -> np.ndarray:
 
 def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
     """Run `ClothSimulator.run` on `sim.device` with torch; returns a SimResult."""
-    from trtm_bench.cloth.simulator import SimResult
 
     dev = torch.device(sim.device)
     dtype = torch.float64 if dev.type == "cpu" else torch.float32

@@ -1,4 +1,4 @@
-"""`trtm-bench evaluate` and `trtm-bench report tables`: the evaluation verbs."""
+"""`trtm-bench evaluate`: the evaluation verb."""
 
 from __future__ import annotations
 
@@ -29,15 +29,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_report_tables(args: argparse.Namespace) -> int:
-    from trtm_bench.report.tables import write_tables
-
-    paths = write_tables(args.results, args.out, table1_variant=args.table1_variant, seed=args.seed)
-    for p in paths:
-        print(p)
-    return 0
-
-
 def _sources(text: str) -> tuple[str, ...]:
     from trtm_bench.eval.evaluate import SOURCES
 
@@ -49,7 +40,7 @@ def _sources(text: str) -> tuple[str, ...]:
 
 
 def register(sub) -> None:
-    """Adds `evaluate` and `report tables` to the `trtm-bench` subcommands (an argparse subparsers object)."""
+    """Adds `evaluate` to the `trtm-bench` subcommands (an argparse subparsers object)."""
     ev = sub.add_parser("evaluate", help="metrics of a checkpoint on the Table 1 sources, as JSON")
     ev.add_argument("--checkpoint", required=True, help="a best.pt of `trtm-bench train`")
     ev.add_argument("--variant", required=True, help="model variant name (a Table 2 row, e.g. synthetic_trained)")
@@ -71,12 +62,3 @@ def register(sub) -> None:
     ev.add_argument("--tune-optimise", type=int, default=None, metavar="STEPS",
                     help="refine each prediction by STEPS of test-time optimisation on its pixel-wise losses")
     ev.set_defaults(func=cmd_evaluate)
-
-    rep = sub.add_parser("report", help="regenerated tables and figures")
-    rep_sub = rep.add_subparsers(dest="report_command", required=True)
-    tab = rep_sub.add_parser("tables", help="Tables 1 and 2 (md, csv, tex) from evaluation JSONs")
-    tab.add_argument("--results", required=True, help="folder of evaluation results (*.json, one per variant)")
-    tab.add_argument("--out", default="reports", help="output folder (default reports/)")
-    tab.add_argument("--table1-variant", default="synthetic_trained", help="the variant Table 1 shows")
-    tab.add_argument("--seed", type=int, default=0, help="bootstrap seed of the paired differences")
-    tab.set_defaults(func=cmd_report_tables)

@@ -284,15 +284,6 @@ class YuMi:
         lo, hi = self.lower + margin, self.upper - margin
         return rng.uniform(lo, hi)
 
-    def solve_trajectory(self, gripper_positions: np.ndarray, frame_dt: float, arms=None, active=None,
-                         options=None, seed: int = 0, checker=None):
-        """Joint trajectory carrying the grippers along `gripper_positions [T, G, 3]`: see
-        `trtm_bench.robot.trajectory.solve_trajectory`."""
-        from trtm_bench.robot.trajectory import TrajectoryOptions, solve_trajectory
-
-        return solve_trajectory(self, gripper_positions, frame_dt, arms=arms, active=active,
-                                options=options or TrajectoryOptions(), seed=seed, checker=checker)
-
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Whether each configuration of `q [..., nq]` is inside the position limits: `[...]` bool."""
         q = np.asarray(q, float)

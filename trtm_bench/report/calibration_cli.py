@@ -71,7 +71,7 @@ def register(sub: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the verb on its own (`python -m trtm_bench.gap.calibration_cli calibrate compare ...`)."""
+    """Run the verb on its own (`python -m trtm_bench.report.calibration_cli calibrate compare ...`)."""
     parser = argparse.ArgumentParser(prog="trtm-bench")
     register(parser.add_subparsers(dest="verb", required=True))
     args = parser.parse_args(argv)
