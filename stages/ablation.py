@@ -11,7 +11,7 @@ import yaml
 
 from trtm_bench.model.configs import CONFIGS
 from trtm_bench.io import atomic_write_json
-from trtm_bench.model.ablation import VARIANTS, run
+from trtm_bench.eval.ablation import VARIANTS, run
 from trtm_bench.model.train import train_config_from_params
 from trtm_bench.model.tune import TuneConfig
 
