@@ -37,3 +37,9 @@ def test_named_cloth_models_and_the_generation_model():
         cloth_model("nylon")
     with pytest.raises(InputError, match="give one"):
         generation_model(cloth_params="a.yaml", cloth_model="blender_fit")
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("-inf"), float("nan")])
+def test_cloth_params_must_be_finite(value):
+    with pytest.raises(ValueError, match="finite"):
+        ClothParams(friction=value)

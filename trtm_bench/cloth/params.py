@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -82,7 +83,7 @@ class ClothParams:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or value != value:
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"ClothParams.{f.name}: expected a finite number, got {value!r}")
         positive = ("areal_density", "stretch_stiffness", "compression_ratio", "shear_stiffness", "thickness")
         for name in positive:
