@@ -18,7 +18,15 @@ Paired analysis, forward stepwise:
      each other while neither is named, and each is scored by its gain on top of the other's joint
      fit: fitted alone, an unmodelled tilt biases the calibration (the cloth's heights correlate
      with its image position) and the other way round, which can leave both insignificant.
-   Parameter intervals: a bootstrap over training episodes (refitting on resampled episodes).
+   Parameter intervals: the 16th to 84th percentile (+-1 s.d. for a normal spread) of the fit over
+   `PARAM_BOOT` bootstrap refits on resampled training episodes.
+   Simulations can fail (`forward.failure_reason`: the simulator's status, or an edge strain above
+   the analysis' `strain_bound`). A candidate value resting on a failed simulation of any episode
+   (a grid node it is interpolated from, on train or held-out episodes: failure depends on the
+   model and the programmes, not on what was measured) has loss +inf and is never chosen; a cause
+   all of whose candidates fail is not fittable (reported as such, never significant), and one whose
+   fitted value fails when simulated is not confirmed. Each fit counts its candidates, the excluded
+   ones and the failed simulations with their episodes (`FailureTally`).
 3. Simulate the fitted extension for real on the held-out episodes and score it: the gain of
    each episode is its NLL under the current model minus under the extension (nats). The gain's
    interval is a percentile bootstrap over held-out episodes at level alpha / m (Bonferroni over
@@ -48,6 +56,7 @@ from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
 from trtm_bench.gap.causes import Cause, current_values, make_causes
 from trtm_bench.gap.forward import (
+    STRAIN_BOUND,
     EpisodeSimulator,
     ModelSpec,
     Observed,
@@ -59,6 +68,65 @@ from trtm_bench.gap.forward import (
 from trtm_bench.gap.measured import MeasuredSet
 
 log = logging.getLogger(__name__)
+
+# Parameter intervals: percentiles of the fitted value over this many bootstrap refits.
+PARAM_BOOT = 200
+PARAM_QUANTILES = (0.16, 0.84)
+
+
+@dataclass
+class FailureTally:
+    """How one cause's fit met failed simulations.
+
+    candidates: candidate values whose training loss the fit evaluated (fine grids, refinements);
+    excluded: of them, those resting on a failed simulation (loss +inf, never chosen);
+    simulations / failed_simulations: simulations of the cause's values the fit used (grid nodes,
+    refinements, confirmation), and how many failed on at least one episode;
+    episodes: episode id -> its first failure, "parameter = value: reason";
+    fittable: False when every candidate of the screening fit was excluded;
+    limited_by_failure: the cause's latest fit lies next to an excluded candidate (the loss may
+    keep falling where the simulation fails; the interval cannot reach past it);
+    note: what became of the fit because of a failure ("" when nothing did).
+    """
+
+    candidates: int = 0
+    excluded: int = 0
+    simulations: int = 0
+    failed_simulations: int = 0
+    episodes: dict[str, str] = field(default_factory=dict)
+    fittable: bool = True
+    limited_by_failure: bool = False
+    note: str = ""
+
+    def simulated(self, pred: Prediction, ids: list[str], label: str) -> bool:
+        """Count one simulation of the value `label` ("name = value unit") of episodes `ids`; True when it failed."""
+        self.simulations += 1
+        failed = [(i, why) for i, why in zip(ids, pred.failures) if why]
+        if failed:
+            self.failed_simulations += 1
+            for i, why in failed:
+                self.episodes.setdefault(i, f"{label}: {why}")
+        return bool(failed)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"candidates_evaluated": self.candidates, "candidates_excluded": self.excluded,
+                "simulations": self.simulations, "failed_simulations": self.failed_simulations,
+                "failed_episodes": dict(self.episodes), "fittable": self.fittable,
+                "limited_by_failure": self.limited_by_failure, "note": self.note}
+
+
+def unit_suffix(unit: str) -> str:
+    """A unit as printed after a value: " m", " N/m"; nothing for a dimensionless one ("1" or "")."""
+    return "" if unit in ("", "1") else f" {unit}"
+
+
+def quantity(name: str, value: float, unit: str) -> str:
+    """`name = value unit`, e.g. "thickness = 0.005 m", "friction = 1.2"."""
+    return f"{name} = {value:.4g}{unit_suffix(unit)}"
+
+
+def _finite_or_none(values: list[float]) -> list[float | None]:
+    return [float(v) if math.isfinite(v) else None for v in values]
 
 
 @dataclass
@@ -82,18 +150,27 @@ class CauseFit:
     significant: bool = False
     named: bool = False
     simulated: bool = True  # held-out gains from a simulation of the fit (else from the screening surrogate)
+    failures: FailureTally = field(default_factory=FailureTally)
+
+    @property
+    def fittable(self) -> bool:
+        return self.failures.fittable
 
     @property
     def gain(self) -> float:
-        return float(np.mean(self.gains))
+        return float(np.mean(self.gains)) if len(self.gains) else float("nan")
 
     def to_dict(self) -> dict[str, Any]:
+        values, low, high = (_finite_or_none(x) for x in (self.values, self.low, self.high))
         return {"cause": self.name, "round": self.round,
                 "parameters": {p: {"value": v, "low": lo, "high": hi, "unit": u}
-                               for p, u, v, lo, hi in zip(self.parameters, self.units, self.values, self.low, self.high)},
-                "train_gain_nats": self.train_gain, "heldout_gain_nats_per_episode": self.gain,
-                "heldout_gain_interval": [self.gain_low, self.gain_high], "significant": self.significant,
-                "named": self.named, "heldout_gain_from": "simulation" if self.simulated else "screening surrogate"}
+                               for p, u, v, lo, hi in zip(self.parameters, self.units, values, low, high)},
+                "train_gain_nats": self.train_gain if math.isfinite(self.train_gain) else None,
+                "heldout_gain_nats_per_episode": self.gain if math.isfinite(self.gain) else None,
+                "heldout_gain_interval": _finite_or_none([self.gain_low, self.gain_high]),
+                "significant": self.significant,
+                "named": self.named, "heldout_gain_from": "simulation" if self.simulated else "screening surrogate",
+                "fittable": self.fittable, "simulation_failures": self.failures.to_dict()}
 
 
 @dataclass
@@ -144,28 +221,58 @@ def split_episodes(measured: MeasuredSet, seed: int = 0, test_fraction: float = 
     return train, test
 
 
-def _interp_prediction(nodes_u: np.ndarray, preds: list[Prediction], u: float) -> Prediction:
-    """Prediction at u, linear between the two grid nodes around it."""
+def _interp_weights(nodes_u: np.ndarray, u: float) -> tuple[int, float]:
+    """The grid interval around u and u's weight on its upper node: (k, w), u ~ (1 - w) node k + w node k + 1."""
     k = int(np.clip(np.searchsorted(nodes_u, u) - 1, 0, len(nodes_u) - 2))
     w = float(np.clip((u - nodes_u[k]) / (nodes_u[k + 1] - nodes_u[k]), 0.0, 1.0))
+    return k, w
+
+
+# An interpolation weight below this is a node the prediction does not rest on (rounding of grid values).
+_WEIGHT_EPS = 1e-9
+
+
+def _first_failure(*reasons: str) -> str:
+    return next((r for r in reasons if r), "")
+
+
+def _interp_prediction(nodes_u: np.ndarray, preds: list[Prediction], u: float) -> Prediction:
+    """Prediction at u, linear between the two grid nodes around it (failed where a node it weighs failed)."""
+    k, w = _interp_weights(nodes_u, u)
     a, b = preds[k], preds[k + 1]
+    failures = [_first_failure(fa if w < 1 - _WEIGHT_EPS else "", fb if w > _WEIGHT_EPS else "")
+                for fa, fb in zip(a.failures, b.failures)]
     return Prediction((1 - w) * a.vertices + w * b.vertices,
-                      [(1 - w) * ta + w * tb for ta, tb in zip(a.tracks, b.tracks)])
+                      [(1 - w) * ta + w * tb for ta, tb in zip(a.tracks, b.tracks)], failures)
 
 
 def _add(current: Prediction, delta_from: Prediction, delta_to: Prediction) -> Prediction:
+    failures = [_first_failure(*r) for r in zip(current.failures, delta_from.failures, delta_to.failures)]
     return Prediction(current.vertices + delta_to.vertices - delta_from.vertices,
-                      [c + t - f for c, f, t in zip(current.tracks, delta_from.tracks, delta_to.tracks)])
+                      [c + t - f for c, f, t in zip(current.tracks, delta_from.tracks, delta_to.tracks)], failures)
 
 
 def _select(pred: Prediction, index: np.ndarray) -> Prediction:
-    return Prediction(pred.vertices[index], [pred.tracks[i] for i in index])
+    return Prediction(pred.vertices[index], [pred.tracks[i] for i in index], [pred.failures[i] for i in index])
+
+
+def _rests_on_failure(nodes_u: np.ndarray, node_failed: np.ndarray, u: float) -> bool:
+    """Whether the interpolated prediction at u weighs a grid node whose simulation failed (`node_failed` `[K]`)."""
+    k, w = _interp_weights(nodes_u, u)
+    return bool((w < 1 - _WEIGHT_EPS and node_failed[k]) or (w > _WEIGHT_EPS and node_failed[k + 1]))
 
 
 def _argmin_refined(u: np.ndarray, loss: np.ndarray) -> float:
-    """Minimiser of a sampled 1-D loss with a parabola through the best sample and its neighbours."""
+    """Minimiser of a sampled 1-D loss with a parabola through the best sample and its neighbours.
+
+    Samples with loss +inf (excluded candidates) are never the minimiser, and the parabola is drawn
+    only through finite neighbours, so the refined value stays between valid candidates. Every
+    sample +inf: NaN.
+    """
+    if not np.isfinite(loss).any():
+        return float("nan")
     k = int(np.argmin(loss))
-    if 0 < k < len(u) - 1:
+    if 0 < k < len(u) - 1 and np.isfinite(loss[k - 1]) and np.isfinite(loss[k + 1]):
         y0, y1, y2 = loss[k - 1], loss[k], loss[k + 1]
         denom = y0 - 2 * y1 + y2
         if denom > 0:
@@ -180,7 +287,8 @@ class PairedAnalysis:
     def __init__(self, measured: MeasuredSet, base: ModelSpec | None = None, *, grid_n: int = 7,
                  fine_n: int = 25, alpha: float = 0.05, max_causes: int = 3, n_boot: int = 2000,
                  seed: int = 0, cache: dict | None = None, causes: list[str] | None = None,
-                 device: str = "cpu", progress: bool = True, refine_steps: int = 4, regrid_n: int = 5) -> None:
+                 device: str = "cpu", progress: bool = True, refine_steps: int = 4, regrid_n: int = 5,
+                 strain_bound: float = STRAIN_BOUND) -> None:
         if measured.kind != "paired":
             raise ValueError(f"{measured.root}: PairedAnalysis needs a paired set, got {measured.kind!r}")
         self.measured = measured
@@ -199,11 +307,18 @@ class PairedAnalysis:
         self.irls_steps = 6
         self.shrink_steps = 2
         self.train, self.test = split_episodes(measured, seed)
-        self.sim = EpisodeSimulator(measured.template, measured.episodes, measured.frame_dt, device, cache)
+        self.strain_bound = float(strain_bound)
+        self.sim = EpisodeSimulator(measured.template, measured.episodes, measured.frame_dt, device, cache,
+                                    self.strain_bound)
         self.sim_test = self.sim.subset(self.test)
         self.obs_train, self.obs_test = Observed.of(measured, self.train), Observed.of(measured, self.test)
         self.keypoints = measured.template.keypoints
         base_pred = self.sim.run(self.base)
+        # episode id -> why the un-extended model's simulation of it failed (its scores then mean nothing)
+        self.base_failures = {i: why for i, why in zip(self.sim.episode_ids, base_pred.failures) if why}
+        if self.base_failures:
+            log.warning("the un-extended model's simulation failed on %d episode(s): %s", len(self.base_failures),
+                        self.base_failures)
         if measured.depth_sigma_m is None or measured.keypoint_sigma_m is None:
             tr = _select(base_pred, self.train)
             scorer0 = Scorer(self.obs_train, measured.template.faces, 1e-3, 1e-3, measured.camera_height_m,
@@ -233,11 +348,12 @@ class PairedAnalysis:
         u = np.linspace(par.low, par.high, self.fine_n)
         return u, u
 
-    def _bootstrap_argmin(self, u: np.ndarray, per_episode: np.ndarray, n: int = 200) -> tuple[float, float]:
-        """Interval (16th-84th percentile, i.e. +-1 sigma) of the minimiser over resampled episodes."""
+    def _bootstrap_argmin(self, u: np.ndarray, per_episode: np.ndarray, n: int = PARAM_BOOT) -> tuple[float, float]:
+        """Interval (`PARAM_QUANTILES`, the 16th-84th percentile: +-1 s.d. for a normal spread) of the
+        minimiser over `n` resampled sets of episodes."""
         idx = self.rng.integers(0, per_episode.shape[1], size=(n, per_episode.shape[1]))
         fits = [_argmin_refined(u, per_episode[:, i].sum(axis=1)) for i in idx]
-        return float(np.quantile(fits, 0.16)), float(np.quantile(fits, 0.84))
+        return float(np.nanquantile(fits, PARAM_QUANTILES[0])), float(np.nanquantile(fits, PARAM_QUANTILES[1]))
 
     def _surrogate(self, nodes_u: np.ndarray, preds: list[Prediction], offset: tuple[Prediction, Prediction] | None,
                    index: np.ndarray, u: float) -> Prediction:
@@ -248,22 +364,47 @@ class PairedAnalysis:
         return _add(_select(offset[1], index), _select(offset[0], index), at)
 
     def _fit_on_nodes(self, cause: Cause, current: ModelSpec, nodes_u: np.ndarray, preds: list[Prediction],
-                      offset, u_fine: np.ndarray) -> tuple[float, float, float, np.ndarray]:
-        """Train fit over `u_fine` on a surrogate: (u_hat, u_lo, u_hi, per-episode train NLL `[fine, N]`)."""
-        rows = [self.score_train.nll(self._surrogate(nodes_u, preds, offset, self.train, u), current)
-                for u in u_fine]
+                      offset, u_fine: np.ndarray,
+                      tally: FailureTally) -> tuple[float, float, float, np.ndarray] | None:
+        """Train fit over `u_fine` on a surrogate: (u_hat, u_lo, u_hi, per-episode train NLL `[fine, N]`).
+
+        A candidate resting on a failed simulation (a node it weighs, or the offset's predictions,
+        failed on any episode) has loss +inf on every episode; None when every candidate does.
+        """
+        node_failed = np.array([p.failed.any() for p in preds])
+        offset_failed = offset is not None and bool(offset[0].failed.any() or offset[1].failed.any())
+        excluded = np.array([offset_failed or _rests_on_failure(nodes_u, node_failed, u) for u in u_fine])
+        tally.candidates += len(u_fine)
+        tally.excluded += int(excluded.sum())
+        if excluded.all():
+            return None
+        rows = [np.full(len(self.train), np.inf) if bad else
+                self.score_train.nll(self._surrogate(nodes_u, preds, offset, self.train, u), current)
+                for u, bad in zip(u_fine, excluded)]
         per_episode = np.array(rows)
         u_hat = _argmin_refined(u_fine, per_episode.sum(axis=1))
         lo, hi = self._bootstrap_argmin(u_fine, per_episode)
+        # the latest fit (the one the cause ends with) stands next to an excluded candidate: the
+        # optimum may lie where the simulation fails, and the interval cannot reach past it
+        k = int(np.argmin(np.abs(u_fine - u_hat)))
+        tally.limited_by_failure = bool((k > 0 and excluded[k - 1]) or (k < len(u_fine) - 1 and excluded[k + 1]))
         return u_hat, lo, hi, per_episode
 
+    def _label(self, cause: Cause, value: float) -> str:
+        par = cause.parameters[0]
+        return quantity(par.name, value, par.unit)
+
     def _fit_simulated(self, cause: Cause, current: ModelSpec, full: Prediction, nll_test_cur: np.ndarray,
-                       level: float, regrid: bool = False) -> tuple[tuple, tuple, tuple, float, np.ndarray, bool]:
+                       level: float, tally: FailureTally,
+                       regrid: bool = False) -> tuple[tuple, tuple, tuple, float, np.ndarray, bool]:
         """Fit a physics/gripper cause; returns values, low, high, train gain, held-out gains, simulated?
 
         Screen on the shared coarse grid (interpolated, no new simulation); a cause whose screened
         held-out gain is significant is refined on three simulations around its fit on top of the
         current model and confirmed by simulating the refined value (the gains it reports then).
+        Failed simulations go into `tally`; a cause with no candidate left comes back with NaN
+        values and no gains (`tally.fittable` False), one whose fitted value fails when simulated
+        as not confirmed.
         """
         par = cause.parameters[0]
         to_u = (lambda v: math.log(v)) if par.log else float
@@ -279,11 +420,20 @@ class PairedAnalysis:
             base_u = to_u(current_values(cause, self.base)[0])
             offset = None if current.physics_key == self.base.physics_key else (
                 _interp_prediction(nodes_u, preds, base_u), full)
+        for v, pred in zip(values, preds):
+            tally.simulated(pred, self.sim.episode_ids, self._label(cause, float(v)))
         u_fine, _ = self._fine(cause)
         here_u = to_u(current_values(cause, current)[0])
         # the current model's own value is a candidate, so a fit never loses on train by construction
         u_fine = np.unique(np.concatenate([u_fine, [here_u]]))
-        u_hat, lo, hi, per_ep = self._fit_on_nodes(cause, current, nodes_u, preds, offset, u_fine)
+        fitted = self._fit_on_nodes(cause, current, nodes_u, preds, offset, u_fine, tally)
+        if fitted is None:
+            tally.fittable = False
+            tally.note = (f"not fittable: all {len(u_fine)} candidate values rest on a failed simulation "
+                          f"(strain bound {self.strain_bound:g})")
+            nan = (float("nan"),)
+            return nan, nan, nan, float("nan"), np.zeros(0), False
+        u_hat, lo, hi, per_ep = fitted
         train_cur = self.score_train.nll(_select(full, self.train), current)
         spec = cause.apply(current, (to_v(u_hat),))
         screened = self.score_test.nll(self._surrogate(nodes_u, preds, offset, self.test, u_hat), spec)
@@ -291,17 +441,24 @@ class PairedAnalysis:
         train_gain = float(np.sum(train_cur - per_ep[int(np.argmin(np.abs(u_fine - u_hat)))]))
         if bootstrap_mean_interval(gains, level, self.rng, self.n_boot)[0] <= 0:
             return (to_v(u_hat),), (to_v(lo),), (to_v(hi),), train_gain, gains, False
-        u_hat, lo, hi, gain = self._refine(cause, current, u_hat, lo, hi, (nodes_u[1] - nodes_u[0]) / 3.0, train_cur)
+        u_hat, lo, hi, gain = self._refine(cause, current, u_hat, lo, hi, (nodes_u[1] - nodes_u[0]) / 3.0, train_cur,
+                                           tally)
         if gain is not None:
             train_gain = gain
         spec = cause.apply(current, (to_v(u_hat),))
-        gains = nll_test_cur - self.score_test.nll(self.sim_test.run(spec), spec)
+        confirming = self.sim_test.run(spec)
+        if tally.simulated(confirming, self.sim_test.episode_ids, self._label(cause, to_v(u_hat))):
+            tally.note = (f"its fitted value {self._label(cause, to_v(u_hat))} failed when simulated on held-out "
+                          "episodes: not confirmed (held-out gains from the screening surrogate)")
+            return (to_v(u_hat),), (to_v(lo),), (to_v(hi),), train_gain, gains, False
+        gains = nll_test_cur - self.score_test.nll(confirming, spec)
         return (to_v(u_hat),), (to_v(lo),), (to_v(hi),), train_gain, gains, True
 
     def _refine(self, cause: Cause, current: ModelSpec, u_hat: float, lo: float, hi: float, step: float,
-                train_cur: np.ndarray) -> tuple[float, float, float, float | None]:
+                train_cur: np.ndarray, tally: FailureTally) -> tuple[float, float, float, float | None]:
         """Refine a fit on three simulations on top of `current` around it, the window moving with
-        the fit until the fit lies inside it: (u_hat, lo, hi, train gain)."""
+        the fit until the fit lies inside it: (u_hat, lo, hi, train gain). Where every candidate of a
+        window rests on a failed simulation, the refinement stops at the fit it had."""
         par = cause.parameters[0]
         to_v = (lambda u: float(math.exp(u))) if par.log else float
         edge_lo, edge_hi = (math.log(par.low), math.log(par.high)) if par.log else (par.low, par.high)
@@ -314,8 +471,13 @@ class PairedAnalysis:
             if len(local_u) < 2:
                 break
             local = [self.sim.run(cause.apply(current, (to_v(u),))) for u in local_u]
+            for u, pred in zip(local_u, local):
+                tally.simulated(pred, self.sim.episode_ids, self._label(cause, to_v(u)))
             fine = np.linspace(local_u[0], local_u[-1], 13)
-            u_hat, lo_l, hi_l, per_ep = self._fit_on_nodes(cause, current, local_u, local, None, fine)
+            fitted = self._fit_on_nodes(cause, current, local_u, local, None, fine, tally)
+            if fitted is None:
+                break
+            u_hat, lo_l, hi_l, per_ep = fitted
             train_gain = float(np.sum(train_cur - per_ep[int(np.argmin(np.abs(fine - u_hat)))]))
             # the wider interval stands where the local one reaches its edge (it cannot see past it)
             lo = lo_l if lo_l > local_u[0] + 1e-9 else min(lo, lo_l)
@@ -343,14 +505,15 @@ class PairedAnalysis:
             train_cur = self.score_train.nll(_select(self.sim.run(current), self.train), current)
             f = fits[name]
             u_hat, lo, hi, _ = self._refine(cause, current, u0, to_u(f.low[0]), to_u(f.high[0]),
-                                             span / (3.0 * (self.grid_n - 1)) / 2.0, train_cur)
+                                             span / (3.0 * (self.grid_n - 1)) / 2.0, train_cur, f.failures)
             current = cause.apply(current, (to_v(u_hat),))
             f.values, f.low, f.high = [to_v(u_hat)], [min(to_v(lo), to_v(u_hat))], [max(to_v(hi), to_v(u_hat))]
         return current
 
     def _fit_noise(self, cause: Cause, current: ModelSpec, heights_train: np.ndarray,
-                   current_train: Prediction) -> tuple[tuple, tuple, tuple]:
+                   current_train: Prediction, tally: FailureTally) -> tuple[tuple, tuple, tuple]:
         u, _ = self._fine(cause)
+        tally.candidates += len(u)  # on the current prediction: nothing is simulated, nothing can fail
         per_episode = np.array([self.score_train.nll(current_train, current.replace(noise_b=float(b)), heights_train)
                                 for b in u])
         b_hat = max(0.0, _argmin_refined(u, per_episode.sum(axis=1)))
@@ -397,8 +560,8 @@ class PairedAnalysis:
         for _ in range(self.irls_steps):
             ata, atb = normal_equations(fit)
             fit = solve(np.arange(len(meas)))
-        boot = np.array([solve(self.rng.integers(0, len(meas), len(meas))) for _ in range(200)])
-        lo, hi = np.quantile(boot, 0.16, axis=0), np.quantile(boot, 0.84, axis=0)
+        boot = np.array([solve(self.rng.integers(0, len(meas), len(meas))) for _ in range(PARAM_BOOT)])
+        lo, hi = np.quantile(boot, PARAM_QUANTILES[0], axis=0), np.quantile(boot, PARAM_QUANTILES[1], axis=0)
         return {n: (tuple(map(float, fit[2 * i:2 * i + 2])), tuple(map(float, lo[2 * i:2 * i + 2])),
                     tuple(map(float, hi[2 * i:2 * i + 2]))) for i, n in enumerate(names)}
 
@@ -423,13 +586,14 @@ class PairedAnalysis:
             bar = tqdm(remaining, desc=f"gap round {r + 1}", disable=not self.progress, leave=False)
             for cause in bar:
                 confirmed = True
+                tally = FailureTally()
                 if cause.simulated:
                     values, lo, hi, train_gain, gains, confirmed = self._fit_simulated(
-                        cause, current, full, nll_test_cur, level)
+                        cause, current, full, nll_test_cur, level, tally)
                 else:
                     ref, ref_train, ref_test = current, nll_train_cur, nll_test_cur
                     if cause.name == "depth_noise":
-                        values, lo, hi = self._fit_noise(cause, current, h_train, cur_train)
+                        values, lo, hi = self._fit_noise(cause, current, h_train, cur_train, tally)
                     else:
                         # fitted jointly with the other linear sensor causes not yet named, and scored by
                         # its gain on top of them: an unmodelled tilt biases a calibration fitted alone
@@ -445,11 +609,8 @@ class PairedAnalysis:
                     spec = cause.apply(ref, values)
                     gains = ref_test - self.score_test.nll(cur_test, spec, h_test)
                     train_gain = float(np.sum(ref_train - self.score_train.nll(cur_train, spec, h_train)))
-                g_lo, g_hi = bootstrap_mean_interval(gains, level, self.rng, self.n_boot)
-                fits.append(CauseFit(cause.name, r + 1, [p.name for p in cause.parameters],
-                                     [p.unit for p in cause.parameters], list(values), list(lo), list(hi),
-                                     train_gain, gains, g_lo, g_hi, significant=confirmed and g_lo > 0,
-                                     simulated=confirmed))
+                fits.append(self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed,
+                                            tally))
             # A mean misfit always also looks like extra noise, so a variance-only cause (which changes no
             # prediction) is named only when no cause that changes the prediction is significant.
             best = max((f for f in fits if f.significant and self.library[f.name].changes_prediction),
@@ -463,49 +624,119 @@ class PairedAnalysis:
                 top = max(sims, key=lambda f: f.train_gain, default=None)
                 if top is not None and top.train_gain > 0:
                     cause = self.library[top.name]
+                    tally = top.failures  # the regrid adds to what the screening met
                     values, lo, hi, train_gain, gains, confirmed = self._fit_simulated(
-                        cause, current, full, nll_test_cur, level, regrid=True)
-                    g_lo, g_hi = bootstrap_mean_interval(gains, level, self.rng, self.n_boot)
-                    again = CauseFit(cause.name, r + 1, top.parameters, top.units, list(values), list(lo), list(hi),
-                                     train_gain, gains, g_lo, g_hi, significant=confirmed and g_lo > 0,
-                                     simulated=confirmed)
+                        cause, current, full, nll_test_cur, level, tally, regrid=True)
+                    again = self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed, tally)
                     fits[fits.index(top)] = again
                     best = again if again.significant else None
             if best is None:
                 best = max((f for f in fits if f.significant), key=lambda f: f.gain, default=None)
             rounds.append(fits)
+            while best is not None:
+                accepted = self._accept(best, current, named, named_fits, full)
+                if accepted is not None:
+                    current, full = accepted
+                    break
+                # the model with it failed when simulated: the next significant cause of the round
+                best = max((f for f in fits if f.significant), key=lambda f: f.gain, default=None)
             if best is None:
                 break
-            best.named = True
-            named.append(best.name)
-            current = self.library[best.name].apply(current, tuple(best.values))
-            named_fits[best.name] = best
-            if len(named) > 1:
-                current = self._polish(current, named, named_fits)
-            if self.library[best.name].simulated or len(named) > 1:
-                full = self.sim.run(current)
             log.info("round %d: named %s %s (held-out gain %.1f nats/episode)", r + 1, best.name, best.values,
                      best.gain)
-        current, dropped = self._backward(current, named, rounds)
+        current, dropped, checks = self._backward(current, named, rounds)
         named = [n for n in named if n not in dropped]
         result = GapResult("paired", named, self.base, current, rounds, self.train, self.test, self.alpha,
                            self.depth_sigma, self.kp_sigma)
         result.extras["dropped_in_backward_pass"] = dropped
+        result.extras["backward_pass"] = checks
+        result.extras["simulation"] = {"strain_bound": self.strain_bound,
+                                       "baseline_failed_episodes": dict(self.base_failures)}
+        result.extras["parameter_interval"] = {"lower_quantile": PARAM_QUANTILES[0],
+                                               "upper_quantile": PARAM_QUANTILES[1], "bootstrap_refits": PARAM_BOOT,
+                                               "resampled": "training episodes"}
+        result.extras["gain_interval"] = {"bootstrap_resamples": self.n_boot, "resampled": "held-out episodes",
+                                          "confidence": "1 - 2 alpha / m, m the causes tried in the round"}
         result.errors = {"baseline": self.errors(self.base), "extended": self.errors(current)}
         return result
 
-    def _backward(self, current: ModelSpec, named: list[str], rounds: list[list[CauseFit]]) -> tuple[ModelSpec, list[str]]:
+    def _cause_fit(self, cause: Cause, round_: int, values: tuple, lo: tuple, hi: tuple, train_gain: float,
+                   gains: np.ndarray, level: float, confirmed: bool, tally: FailureTally) -> CauseFit:
+        """A round's fit of a cause, its held-out gain interval at `level` (none for a cause not fittable)."""
+        if tally.fittable:
+            g_lo, g_hi = bootstrap_mean_interval(gains, level, self.rng, self.n_boot)
+        else:
+            g_lo = g_hi = float("nan")
+        return CauseFit(cause.name, round_, [p.name for p in cause.parameters], [p.unit for p in cause.parameters],
+                        list(values), list(lo), list(hi), train_gain, gains, g_lo, g_hi,
+                        significant=bool(tally.fittable and confirmed and g_lo > 0), simulated=confirmed,
+                        failures=tally)
+
+    def _accept(self, best: CauseFit, current: ModelSpec, named: list[str], named_fits: dict[str, CauseFit],
+                full: Prediction) -> tuple[ModelSpec, Prediction] | None:
+        """Name `best` on top of `current` (and refit the earlier named causes): the new model and its
+        prediction of every episode, or None, `best` then made insignificant, where the model with it
+        fails when simulated. A refit that fails is undone."""
+        cause = self.library[best.name]
+        trial = cause.apply(current, tuple(best.values))
+        if cause.simulated:
+            full = self.sim.run(trial)
+            label = ", ".join(quantity(p, v, u) for p, v, u in zip(best.parameters, best.values, best.units))
+            if best.failures.simulated(full, self.sim.episode_ids, label):
+                best.significant = False
+                best.failures.note = f"the model with {label} failed when all episodes were simulated: not named"
+                log.info("round %d: %s not named (%s)", best.round, best.name, best.failures.note)
+                return None
+        best.named = True
+        named.append(best.name)
+        named_fits[best.name] = best
+        if len(named) > 1:
+            kept = {n: (list(f.values), list(f.low), list(f.high)) for n, f in named_fits.items()}
+            polished = self._polish(trial, named, named_fits)
+            if polished.physics_key != trial.physics_key:
+                pred = self.sim.run(polished)
+                if pred.failed.any():
+                    log.info("refit of the earlier named causes failed when simulated; kept the fits before it")
+                    for n, (v, lo, hi) in kept.items():
+                        named_fits[n].values, named_fits[n].low, named_fits[n].high = v, lo, hi
+                    return trial, full if cause.simulated else self.sim.run(trial)
+                return polished, pred
+            trial = polished
+        if cause.simulated or len(named) > 1:
+            full = self.sim.run(trial)
+        return trial, full
+
+    def _backward(self, current: ModelSpec, named: list[str],
+                  rounds: list[list[CauseFit]]) -> tuple[ModelSpec, list[str], list[dict[str, Any]]]:
         """Backward elimination: drop a named cause whose removal from the final model costs no
-        significant held-out likelihood (a cause named early can be made redundant by later ones)."""
+        significant held-out likelihood (a cause named early can be made redundant by later ones).
+
+        Returns the model, the dropped causes and one record per comparison: the cause, the causes in
+        the model compared, the held-out NLL without it minus with it (mean, nats/episode, and its
+        two-sided bootstrap interval at `level` = alpha / named), and the decision with its reason.
+        A cause whose removal makes the simulation fail is kept."""
         dropped: list[str] = []
+        checks: list[dict[str, Any]] = []
         if len(named) < 2:
-            return current, dropped
+            return current, dropped, checks
         for name in reversed(list(named)):
             cause = self.library[name]
+            model = [n for n in named if n not in dropped]
             without = cause.apply(current, current_values(cause, self.base))
+            pred_without = self.sim_test.run(without)
+            level = self.alpha / len(named)
+            record: dict[str, Any] = {"cause": name, "model": model, "level": level}
+            failed = {i: why for i, why in zip(self.sim_test.episode_ids, pred_without.failures) if why}
+            if failed:
+                record.update(dropped=False, reason=f"kept: the model without it failed when simulated on "
+                                                    f"held-out episodes {failed}", failed_episodes=failed)
+                checks.append(record)
+                continue
             nll_with = self.score_test.nll(self.sim_test.run(current), current)
-            nll_without = self.score_test.nll(self.sim_test.run(without), without)
-            lo, _ = bootstrap_mean_interval(nll_without - nll_with, self.alpha / len(named), self.rng, self.n_boot)
+            nll_without = self.score_test.nll(pred_without, without)
+            cost = nll_without - nll_with
+            lo, hi = bootstrap_mean_interval(cost, level, self.rng, self.n_boot)
+            record.update(cost_nats_per_episode=float(np.mean(cost)), cost_interval=[lo, hi], dropped=bool(lo <= 0))
             if lo <= 0:
                 dropped.append(name)
                 current = without
@@ -513,11 +744,20 @@ class PairedAnalysis:
                     for f in r:
                         if f.name == name and f.named:
                             f.named = False
+                record["reason"] = (f"dropped: removing it from the model of {' + '.join(model)} changes the held-out "
+                                    f"NLL by {np.mean(cost):+.2f} nats/episode, interval [{lo:.2f}, {hi:.2f}] at "
+                                    f"level {level:.3g}: the lower bound is not above 0 (no significant loss)")
                 log.info("backward pass: dropped %s (no significant loss without it)", name)
-        return current, dropped
+            else:
+                record["reason"] = (f"kept: removing it from the model of {' + '.join(model)} costs "
+                                    f"{np.mean(cost):+.2f} nats/episode, interval [{lo:.2f}, {hi:.2f}] at level "
+                                    f"{level:.3g}: the lower bound is above 0")
+            checks.append(record)
+        return current, dropped, checks
 
     def errors(self, spec: ModelSpec) -> dict[str, float]:
-        """Held-out errors of a model: NLL per episode, depth rms (m), keypoint and track rms (m), silhouette IoU."""
+        """Held-out errors of a model: NLL per episode, depth rms (m), keypoint and track rms (m), silhouette IoU,
+        and how many held-out episodes its simulation failed on (their errors then mean nothing)."""
         pred = self.sim_test.run(spec)
         heights = self.score_test.rendered(pred)
         resid, _ = self.score_test.depth_terms(heights, spec)
@@ -532,7 +772,8 @@ class PairedAnalysis:
                 "depth_rms_m": float(np.sqrt(np.nanmean(resid[has] ** 2))) if has.any() else float("nan"),
                 "silhouette_iou": float(np.mean(inter[has] / np.maximum(union[has], 1))) if has.any() else float("nan"),
                 "keypoint_rms_m": float(np.sqrt(np.nanmean(kp ** 2))),
-                "track_rms_m": float(np.sqrt(np.nanmean(tr ** 2)))}
+                "track_rms_m": float(np.sqrt(np.nanmean(tr ** 2))),
+                "failed_episodes": int(pred.failed.sum())}
 
 
 def analyse_paired(measured: MeasuredSet, **kwargs: Any) -> GapResult:

@@ -16,6 +16,12 @@ no prediction, compete with the others on the same scale:
   `MISMATCH_NATS`; where neither does, 0. Every model scores the same pixels.
 - keypoints (after the episode) and tracks (during): isotropic 3-D Gaussians, sigma_kp, with the
   same 2 % outlier mixture.
+
+A simulation can fail: the simulator reports a cloth as non-finite or exploded (`SimResult.status`),
+or a structural edge ends a chunk stretched by more than `STRAIN_BOUND` (the tiers' health bound).
+`EpisodeSimulator` checks every episode at every stop and reports why it failed in
+`Prediction.failures`; a failed episode is no longer simulated (its state stays at the last sound
+stop), and its scores mean nothing: the fit excludes every candidate model resting on it.
 """
 
 from __future__ import annotations
@@ -27,8 +33,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trtm_bench.cloth.health import edge_strain
 from trtm_bench.cloth.params import ClothParams, StepParams
-from trtm_bench.cloth.simulator import ClothSimulator
+from trtm_bench.cloth.simulator import STATUS_NAMES, ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.gap.measured import MeasuredEpisode, MeasuredSet
@@ -47,6 +54,10 @@ _LOG_INLIER = math.log(1.0 - OUTLIER_FRACTION)
 _LOG_OUT_DEPTH = math.log(OUTLIER_FRACTION / DEPTH_RANGE_M)
 _LOG_OUT_KP = math.log(OUTLIER_FRACTION) - 3 * math.log(KEYPOINT_RANGE_M)
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+# The largest relative stretch of a structural edge a sound simulated cloth shows at a stop (the
+# tiers' health bound, `trtm_bench.cloth.tiers.health_reasons`); beyond it the episode has failed.
+STRAIN_BOUND = 0.25
 
 
 @dataclass(frozen=True)
@@ -87,13 +98,37 @@ class ModelSpec:
 
 @dataclass
 class Prediction:
-    """Simulated end states and keypoint tracks of a set of episodes.
+    """Simulated end states and keypoint tracks of a set of episodes, with why any simulation failed.
 
-    Shapes: vertices `[N, V, 3]` m; tracks: per episode `[F_e, 9, 3]` m (empty when not measured).
+    Shapes: vertices `[N, V, 3]` m; tracks: per episode `[F_e, 9, 3]` m (empty when not measured);
+    failures `[N]` str: "" for a sound episode, else the reason and the frame (empty list: all sound).
     """
 
     vertices: np.ndarray
     tracks: list[np.ndarray]
+    failures: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.failures:
+            self.failures = [""] * len(self.vertices)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """`[N]` bool: the episode's simulation failed."""
+        return np.array([bool(f) for f in self.failures], dtype=bool)
+
+
+def failure_reason(status: int, vertices: np.ndarray, strain: float, strain_bound: float) -> str:
+    """Why one simulated cloth has failed ("" when sound): the simulator's status, a non-finite
+    state, or its largest structural edge strain `strain` above `strain_bound`."""
+    name = STATUS_NAMES.get(int(status), f"status {int(status)}")
+    if name != "ok":
+        return name
+    if not np.isfinite(vertices).all():
+        return "non-finite"
+    if strain > strain_bound:
+        return f"strain {strain:.3g} > {strain_bound:g}"
+    return ""
 
 
 def _chunk(traj: GripperTrajectory, a: int, b: int) -> GripperTrajectory:
@@ -111,17 +146,22 @@ class EpisodeSimulator:
 
     Each call simulates the episodes as one batch on one `ClothSimulator` (one parameter set per
     simulator), stepping through the frames at which tracks were measured and stopping each
-    episode at its own last frame. Results are cached by (physics, episodes), so a grid of
-    candidates shared by several analyses is simulated once.
+    episode at its own last frame. At every stop each episode is checked (`failure_reason`,
+    largest structural edge strain against `strain_bound`); a failed one stops there. Results are
+    cached by (physics, episodes, strain bound), so a grid of candidates shared by several analyses
+    is simulated once.
     """
 
     def __init__(self, template: ClothTemplate, episodes: list[MeasuredEpisode], frame_dt: float,
-                 device: str = "cpu", cache: dict | None = None) -> None:
+                 device: str = "cpu", cache: dict | None = None, strain_bound: float = STRAIN_BOUND) -> None:
         self.template = template
         self.episodes = episodes
         self.step = StepParams(frame_dt=frame_dt)
         self.device = device
         self.cache = {} if cache is None else cache
+        if not strain_bound > 0:
+            raise ValueError(f"strain_bound: expected a positive fraction, got {strain_bound!r}")
+        self.strain_bound = float(strain_bound)
         self.keypoints = template.keypoints
         self._traj = GripperTrajectory.stack([e.trajectory for e in episodes])
         self._x0 = np.stack([e.initial_vertices_m for e in episodes])
@@ -137,11 +177,15 @@ class EpisodeSimulator:
     def subset(self, index: np.ndarray) -> EpisodeSimulator:
         """A simulator of some of the episodes, sharing the cache."""
         return EpisodeSimulator(self.template, [self.episodes[i] for i in index], self.step.frame_dt,
-                                self.device, self.cache)
+                                self.device, self.cache, self.strain_bound)
+
+    @property
+    def episode_ids(self) -> list[str]:
+        return [e.episode_id for e in self.episodes]
 
     def run(self, spec: ModelSpec) -> Prediction:
         """Simulate every episode under `spec`'s physics and gripper (sensor layer ignored)."""
-        key = (self._episodes_key, spec.physics_key)
+        key = (self._episodes_key, spec.physics_key, self.strain_bound)
         if key in self.cache:
             return self.cache[key]
         sim = ClothSimulator(self.template, spec.params, self.step, device=self.device, settle_dist=0.0)
@@ -159,14 +203,25 @@ class EpisodeSimulator:
                   for e in self.episodes]
         track_pos = {i: {int(f): k for k, f in enumerate(e.track_frames)} for i, e in enumerate(self.episodes)
                      if e.track_frames is not None}
+        failures = [""] * n
         alive = np.arange(n)
         frame = 0
         for stop in stops:
             if not len(alive):
                 break
-            chunk = _chunk(traj.select(alive), frame, stop)
-            result = sim.run(x[alive], chunk, v[alive])
-            x[alive], v[alive] = result.vertices, result.velocities
+            # a failed episode is simulated no further: its state stays at its last sound stop
+            running = np.array([i for i in alive if not failures[i]], dtype=np.int64)
+            if len(running):
+                chunk = _chunk(traj.select(running), frame, stop)
+                result = sim.run(x[running], chunk, v[running])
+                strain = edge_strain(result.vertices, self.template).max(axis=-1)
+                for k, i in enumerate(running):
+                    why = failure_reason(int(result.status[k]), result.vertices[k], float(strain[k]),
+                                         self.strain_bound)
+                    if why:
+                        failures[i] = f"{why} by frame {stop}"
+                    else:
+                        x[i], v[i] = result.vertices[k], result.velocities[k]
             frame = stop
             for i in alive:
                 if i in track_pos and stop in track_pos[i]:
@@ -174,7 +229,7 @@ class EpisodeSimulator:
                 if self._ends[i] == stop:
                     final[i] = x[i]
             alive = alive[self._ends[alive] > stop]
-        pred = Prediction(final, tracks)
+        pred = Prediction(final, tracks, failures)
         self.cache[key] = pred
         return pred
 
