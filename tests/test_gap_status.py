@@ -11,6 +11,8 @@ and 0.058.
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -18,7 +20,10 @@ import pytest
 
 from trtm_bench.bench import gap as rig
 from trtm_bench.cloth.params import ClothParams
+from trtm_bench.gap.extend import write_extension
 from trtm_bench.gap.fit import (
+    CauseFit,
+    FailureTally,
     PairedAnalysis,
     _argmin_refined,
     _interp_prediction,
@@ -27,6 +32,7 @@ from trtm_bench.gap.fit import (
 )
 from trtm_bench.gap.forward import EpisodeSimulator, ModelSpec, Prediction, failure_reason
 from trtm_bench.gap.measured import load_measured
+from trtm_bench.gap.report import write_paired_report
 
 BOUND = 0.04
 FAILING_THICKNESS_M = 0.02
@@ -119,7 +125,50 @@ def test_a_cause_whose_every_candidate_fails_is_not_fittable(folds):
     assert fit.to_dict()["parameters"]["thickness"]["value"] is None and fit.to_dict()["fittable"] is False
 
 
-# --- units ---------------------------------------------------------------------------------------
+# --- the report -----------------------------------------------------------------------------------
+def test_report_counts_failures_labels_intervals_and_prints_units(tmp_path, analysed):
+    analysis, result = analysed
+    paths = write_extension(tmp_path, result.extended, result.named, result.depth_sigma_m)
+    data = write_paired_report(tmp_path, analysis, result, "folds", paths)
+    on_disk = json.loads((tmp_path / "gap.json").read_text())
+    assert on_disk["simulation_failures"]["thickness"]["failed_simulations"] >= 1
+    assert set(on_disk["simulation_failures"]["thickness"]["failed_episodes"]) >= {"fold05", "fold07"}
+    assert on_disk["rounds"][0][0]["simulation_failures"]["candidates_excluded"] >= 1
+    assert on_disk["parameter_interval"]["bootstrap_refits"] == 200
+    assert data["simulation"]["strain_bound"] == BOUND
+    md = (tmp_path / "gap.md").read_text()
+    assert "## Failed simulations" in md and "simulations failed, on episodes" in md and "fold05" in md
+    assert "over 200 bootstrap fits" in md and "±1 s.d." in md
+    assert "thickness = 0.02 m" in md
+
+
 def test_dimensionless_values_print_without_a_unit():
     assert quantity("friction", 1.2, "1") == "friction = 1.2"
     assert quantity("thickness", 0.005, "m") == "thickness = 0.005 m"
+
+
+def test_backward_pass_says_why_a_cause_was_dropped(tmp_path, analysed):
+    """Named thickness plus a depth calibration of zero (no change): the backward pass drops the
+    calibration, and the report says which comparison did it, with its numbers."""
+    analysis, result = analysed
+    named = ["thickness", "depth_calibration"]
+    zero_gain = np.zeros(len(result.test))
+    calibration = CauseFit("depth_calibration", 2, ["depth_scale", "depth_offset"], ["1", "m"], [0.0, 0.0],
+                           [0.0, 0.0], [0.0, 0.0], 1.0, zero_gain + 0.5, 0.1, 0.9, significant=True, named=True,
+                           failures=FailureTally())
+    rounds = [list(result.rounds[0]), [calibration]]
+    current, dropped, checks = analysis._backward(result.extended, named, rounds)
+    assert dropped == ["depth_calibration"] and not calibration.named
+    first = checks[0]
+    assert first["cause"] == "depth_calibration" and first["dropped"] and first["model"] == named
+    assert first["cost_nats_per_episode"] == 0.0 and first["cost_interval"] == [0.0, 0.0]
+    assert "+0.00 nats/episode" in first["reason"] and "thickness + depth_calibration" in first["reason"]
+    assert checks[1]["cause"] == "thickness" and not checks[1]["dropped"] and checks[1]["cost_interval"][0] > 0
+    extras = {**result.extras, "backward_pass": checks, "dropped_in_backward_pass": dropped}
+    reported = dataclasses.replace(result, named=["thickness"], extended=current, rounds=rounds, extras=extras)
+    paths = write_extension(tmp_path, current, reported.named, result.depth_sigma_m)
+    data = write_paired_report(tmp_path, analysis, reported, "folds", paths)
+    md = (tmp_path / "gap.md").read_text()
+    assert "## Backward pass" in md
+    assert "**depth_calibration** was significant in round 2" in md and "then dropped: removing it" in md
+    assert data["backward_pass"][0]["reason"] == first["reason"]

@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from trtm_bench.gap.causes import make_causes
-from trtm_bench.gap.fit import GapResult, PairedAnalysis
+from trtm_bench.gap.fit import CauseFit, FailureTally, GapResult, PairedAnalysis, quantity, unit_suffix
+from trtm_bench.gap.forward import STRAIN_BOUND
 from trtm_bench.gap.statistics import STATISTICS
 from trtm_bench.gap.unpaired import UnpairedResult
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -33,6 +34,103 @@ def _plt():
 
 def _fmt(v: float) -> str:
     return f"{v:.4g}" if isinstance(v, float) and math.isfinite(v) else str(v)
+
+
+def _by_gain(f) -> tuple[bool, float]:
+    """Sort key: the largest held-out gain first, fits without one (not fittable) last."""
+    return (not math.isfinite(f.gain), -f.gain if math.isfinite(f.gain) else 0.0)
+
+
+def _interval(lo: float, hi: float, unit: str) -> str:
+    return f"[{_fmt(lo)}, {_fmt(hi)}]{unit_suffix(unit)}"
+
+
+def _parameters(f: CauseFit, refits: int) -> str:
+    """The fitted values with units and their labelled intervals, e.g. "thickness = 0.0082 m
+    ([0.0079, 0.0085] m: 16th-84th percentile, ±1 s.d., over 200 bootstrap fits)"."""
+    return ", ".join(f"{quantity(p, v, u)} ({_interval(lo, hi, u)}: 16th-84th percentile, ±1 s.d., "
+                     f"over {refits} bootstrap fits)"
+                     for p, u, v, lo, hi in zip(f.parameters, f.units, f.values, f.low, f.high))
+
+
+def _gain_confidence(result: GapResult, f: CauseFit) -> str:
+    """The confidence of a round's gain intervals, 1 - 2 alpha / m (m the causes tried in the round)."""
+    m = len(result.rounds[f.round - 1])
+    return f"{100 * (1 - 2 * result.alpha / m):.3g} %"
+
+
+def failure_summary(result: GapResult) -> dict[str, dict[str, Any]]:
+    """Per cause, its failed simulations summed over the rounds it was fitted in, with the rounds
+    where it was not fittable (`FailureTally.to_dict` fields)."""
+    out: dict[str, dict[str, Any]] = {}
+    for fits in result.rounds:
+        for f in fits:
+            t: FailureTally = f.failures
+            row = out.setdefault(f.name, {"candidates_evaluated": 0, "candidates_excluded": 0, "simulations": 0,
+                                          "failed_simulations": 0, "failed_episodes": {}, "not_fittable_in_rounds": [],
+                                          "limited_by_failure_in_rounds": [], "notes": []})
+            row["candidates_evaluated"] += t.candidates
+            row["candidates_excluded"] += t.excluded
+            row["simulations"] += t.simulations
+            row["failed_simulations"] += t.failed_simulations
+            for e, why in t.episodes.items():
+                row["failed_episodes"].setdefault(e, why)
+            if not t.fittable:
+                row["not_fittable_in_rounds"].append(f.round)
+            if t.limited_by_failure:
+                row["limited_by_failure_in_rounds"].append(f.round)
+            if t.note:
+                row["notes"].append(f"round {f.round}: {t.note}")
+    return out
+
+
+def _failure_lines(result: GapResult, summary: dict[str, dict[str, Any]]) -> list[str]:
+    sim = result.extras.get("simulation") or {}
+    bound = sim.get("strain_bound", STRAIN_BOUND)
+    lines = ["", "## Failed simulations", "",
+             f"A simulated episode fails when the simulator reports it non-finite or exploded, or when a structural "
+             f"edge is stretched by more than {bound:g} of its rest length at a track frame or at the episode's end. "
+             "A candidate value resting on a failed simulation is excluded from its fit (never chosen); a cause "
+             "with every candidate excluded is not fittable, and is neither scored nor named.", ""]
+    base = sim.get("baseline_failed_episodes") or {}
+    if base:
+        lines.append(f"- The un-extended model failed on {len(base)} episode(s), so its scores there mean nothing: "
+                     + "; ".join(f"{e} ({why})" for e, why in base.items()) + ".")
+    any_failed = False
+    for name, row in summary.items():
+        if not row["failed_simulations"] and not row["candidates_excluded"] and not row["not_fittable_in_rounds"]:
+            continue
+        any_failed = True
+        episodes = "; ".join(f"{e} ({why})" for e, why in row["failed_episodes"].items())
+        text = (f"- **{name}**: {row['candidates_excluded']} of {row['candidates_evaluated']} candidate values "
+                f"excluded; {row['failed_simulations']} of {row['simulations']} simulations failed"
+                + (f", on episodes {episodes}" if episodes else "") + ".")
+        if row["not_fittable_in_rounds"]:
+            text += (" Not fittable in round(s) " + ", ".join(map(str, row["not_fittable_in_rounds"])) +
+                     ": every candidate value rests on a failed simulation.")
+        if row["limited_by_failure_in_rounds"]:
+            text += (" Its fit in round(s) " + ", ".join(map(str, row["limited_by_failure_in_rounds"])) +
+                     " lies next to an excluded value: the fit may want a value the simulation cannot reach, and its "
+                     "interval stops there.")
+        for note in row["notes"]:
+            text += f" {note[0].upper()}{note[1:]}."
+        lines.append(text)
+    if not any_failed and not base:
+        lines.append("- No simulation failed.")
+    return lines
+
+
+def _backward_lines(result: GapResult) -> list[str]:
+    checks = result.extras.get("backward_pass") or []
+    if not checks:
+        return []
+    lines = ["", "## Backward pass", "",
+             "Each named cause, last named first, is removed from the final model and the held-out episodes' NLL "
+             "without it minus with it (nats/episode) is compared with 0: the two-sided bootstrap interval of its "
+             "mean at level alpha / (named causes); a cause whose lower bound is not above 0 is dropped.", ""]
+    for c in checks:
+        lines.append(f"- **{c['cause']}**: {c['reason']}.")
+    return lines
 
 
 def _ranking_figure(names: list[str], gains: list[float], lows: list[float], highs: list[float], title: str,
@@ -120,18 +218,26 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
     """Write gap.md, gap.json and the figures of a paired analysis; returns the JSON content."""
     out = Path(out)
     lib = make_causes(result.base)
-    first = sorted(result.rounds[0], key=lambda f: -f.gain)
+    first = [f for f in sorted(result.rounds[0], key=_by_gain) if math.isfinite(f.gain)]
     atomic_write_bytes(out / "gap_ranking.png", _ranking_figure(
         [f.name for f in first], [f.gain for f in first], [f.gain_low for f in first], [f.gain_high for f in first],
         "single causes, round 1", "nats per held-out episode"))
     atomic_write_bytes(out / "gap_residuals.png", _paired_residual_figure(analysis, result))
+    summary = failure_summary(result)
+    refits = (result.extras.get("parameter_interval") or {}).get("bootstrap_refits", "?")
     data = {
         "kind": "paired", "measured": source, "episodes": {"train": len(result.train), "test": len(result.test)},
         "alpha": result.alpha, "noise": {"depth_sigma_m": result.depth_sigma_m, "keypoint_sigma_m": result.keypoint_sigma_m},
         "named_causes": result.named,
         "fitted": {n: result.named_fit(n).to_dict()["parameters"] for n in result.named},
-        "rounds": [[f.to_dict() for f in sorted(r, key=lambda f: -f.gain)] for r in result.rounds],
+        "rounds": [[f.to_dict() for f in sorted(r, key=_by_gain)] for r in result.rounds],
         "heldout_errors": result.errors,
+        "parameter_interval": result.extras.get("parameter_interval"),
+        "gain_interval": result.extras.get("gain_interval"),
+        "simulation": result.extras.get("simulation"),
+        "simulation_failures": summary,
+        "dropped_in_backward_pass": result.extras.get("dropped_in_backward_pass", []),
+        "backward_pass": result.extras.get("backward_pass", []),
         "extension": {k: str(v) for k, v in extension_paths.items()},
         "figures": ["gap_ranking.png", "gap_residuals.png"],
     }
@@ -142,30 +248,58 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
              f"{len(result.test)} held out); depth noise {result.depth_sigma_m * 1000:.2f} mm, keypoint noise "
              f"{result.keypoint_sigma_m * 1000:.2f} mm; significance at alpha = {result.alpha} (Bonferroni over "
              "the causes of each round, one-sided bootstrap over held-out episodes).", "",
+             f"Parameter intervals: ±1 s.d., the 16th to 84th percentile of the fitted value over {refits} bootstrap "
+             "fits on resampled training episodes. Gain intervals: the two-sided percentile bootstrap interval of the "
+             f"mean held-out gain ({result.extras.get('gain_interval', {}).get('bootstrap_resamples', '?')} resamples "
+             "of the held-out episodes) at confidence 1 - 2 alpha / m, m the causes tried in the round; its lower "
+             "bound is the significance test.", "",
              "## What is wrong, and why", ""]
     if result.named:
         for n in result.named:
             f = result.named_fit(n)
-            pars = ", ".join(f"{p} = {_fmt(v)} {u} [{_fmt(lo)}, {_fmt(hi)}]"
-                             for p, u, v, lo, hi in zip(f.parameters, f.units, f.values, f.low, f.high))
-            lines.append(f"- **{n}** ({lib[n].description}; betrayed by {lib[n].betrayed_by}): {pars}; held-out gain "
-                         f"{f.gain:.1f} nats/episode [{f.gain_low:.1f}, {f.gain_high:.1f}] in round {f.round}.")
+            lines.append(f"- **{n}** ({lib[n].description}; betrayed by {lib[n].betrayed_by}): "
+                         f"{_parameters(f, refits)}; held-out gain {f.gain:.1f} nats/episode "
+                         f"[{f.gain_low:.1f}, {f.gain_high:.1f}] ({_gain_confidence(result, f)} interval) "
+                         f"in round {f.round}.")
     else:
         lines.append("- No candidate cause explains the gap: no held-out gain is significant.")
+    checks = {c["cause"]: c for c in result.extras.get("backward_pass") or []}
+    for n in result.extras.get("dropped_in_backward_pass") or []:
+        f = next((f for fits in result.rounds for f in fits if f.name == n and f.significant), None)
+        why = checks[n]["reason"] if n in checks else "dropped by the backward pass"
+        where = (f"significant in round {f.round} (held-out gain {f.gain:.1f} nats/episode "
+                 f"[{f.gain_low:.1f}, {f.gain_high:.1f}])" if f is not None else "named")
+        lines.append(f"- **{n}** was {where}, then {why}.")
     lines += ["", "## What it gained (held-out episodes)", "",
               "| model | NLL / episode | depth rms (mm) | silhouette IoU | keypoint rms (mm) | track rms (mm) |",
               "|---|---|---|---|---|---|"]
     for label, x in (("baseline", b), ("extended", e)):
         lines.append(f"| {label} | {x['nll_per_episode']:.1f} | {x['depth_rms_m'] * 1000:.3f} | {x['silhouette_iou']:.3f} | "
                      f"{x['keypoint_rms_m'] * 1000:.3f} | {x['track_rms_m'] * 1000:.3f} |")
+    for label, x in (("baseline", b), ("extended", e)):
+        if x.get("failed_episodes"):
+            lines.append(f"\nThe {label} model's simulation failed on {x['failed_episodes']} held-out episode(s): "
+                         "its errors there mean nothing (see Failed simulations).")
     for r, fits in enumerate(result.rounds, start=1):
         lines += ["", f"## Round {r}: every cause on top of the model so far", "",
-                  "| cause | fitted | held-out gain (nats/episode) | interval | from | significant | named |",
-                  "|---|---|---|---|---|---|---|"]
-        for f in sorted(fits, key=lambda f: -f.gain):
-            vals = ", ".join(f"{p}={_fmt(v)}" for p, v in zip(f.parameters, f.values))
+                  f"Gain intervals at confidence {100 * (1 - 2 * result.alpha / len(fits)):.3g} % "
+                  f"({len(fits)} cause{'s' if len(fits) != 1 else ''} tried); parameter intervals in gap.json.", "",
+                  "| cause | fitted | held-out gain (nats/episode) | interval | from | significant | named "
+                  "| excluded candidates | failed simulations |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for f in sorted(fits, key=_by_gain):
+            t = f.failures
+            tally = f"{t.excluded} of {t.candidates}", f"{t.failed_simulations} of {t.simulations}"
+            if not f.fittable:
+                lines.append(f"| {f.name} | not fittable | - | - | - | {f.significant} | {f.named} | {tally[0]} "
+                             f"| {tally[1]} |")
+                continue
+            vals = ", ".join(quantity(p, v, u) for p, v, u in zip(f.parameters, f.values, f.units))
             lines.append(f"| {f.name} | {vals} | {f.gain:.2f} | [{f.gain_low:.2f}, {f.gain_high:.2f}] | "
-                         f"{'simulation' if f.simulated else 'screen'} | {f.significant} | {f.named} |")
+                         f"{'simulation' if f.simulated else 'screen'} | {f.significant} | {f.named} | {tally[0]} "
+                         f"| {tally[1]} |")
+    lines += _backward_lines(result)
+    lines += _failure_lines(result, summary)
     lines += ["", "## What was changed", "",
               f"- `{extension_paths['cloth_params']}`: the extended simulator parameters (`ClothParams.load`; "
               "params.yaml `generate.cloth_params`).",
@@ -250,7 +384,7 @@ def write_unpaired_report(out: str | Path, result: UnpairedResult, source: str, 
     if result.named:
         f = result.fits[0]
         lines.append(f"- **{f.name}** ({lib[f.name].description}): " + ", ".join(
-            f"{p} = {_fmt(v)} {u}" for p, u, v in zip(f.parameters, f.units, f.values)) +
+            quantity(p, v, u) for p, u, v in zip(f.parameters, f.units, f.values)) +
             f"; held-out gain {f.gain:.2f} [{f.gain_low:.2f}, {f.gain_high:.2f}].")
     else:
         lines.append("- No cause gives a significant held-out gain: with this many images the analysis cannot "
@@ -258,7 +392,7 @@ def write_unpaired_report(out: str | Path, result: UnpairedResult, source: str, 
     lines += ["", "| cause | fitted | train gain | held-out gain | interval (Bonferroni) | significant |",
               "|---|---|---|---|---|---|"]
     for f in result.fits:
-        vals = ", ".join(f"{p}={_fmt(v)}" for p, v in zip(f.parameters, f.values))
+        vals = ", ".join(quantity(p, v, u) for p, v, u in zip(f.parameters, f.values, f.units))
         lines.append(f"| {f.name} | {vals} | {f.train_gain:.2f} | {f.gain:.2f} | [{f.gain_low:.2f}, {f.gain_high:.2f}] "
                      f"| {f.significant} |")
     lines += extra_lines or []
