@@ -3,12 +3,14 @@
 cloth:
   areal_density: 0.33
   stretch_stiffness: 20000.0
+  compression_ratio: 1.0
   shear_stiffness: 200.0
   bend_rigidity_warp: 1.3333333333333334e-06
   bend_rigidity_weft: 1.3333333333333334e-06
   damping: 1.0
   internal_damping: 20.0
   air_drag: 1.0
+  rest_scale: 1.0
   thickness: 0.005
   friction: 0.6
   self_friction: 0.4
