@@ -536,9 +536,9 @@ def _read_table(table: Path) -> list[tuple[int, dict[str, str]]]:
     return rows
 
 
-def load_measured(root: str | Path) -> MeasuredSet:
-    """Read and validate a measured folder (format in the module docstring); errors name file and field."""
-    root = Path(root)
+def read_header(root: Path) -> tuple[Path, dict[str, Any]]:
+    """`root/measured.json` (inside the folder, bounded, nesting checked) and its content, a JSON object of
+    this format and version; any kind (paired, unpaired, meshes)."""
     meta_path = _inside(root, "measured.json", str(root), "measured.json")
     meta = _read_json(meta_path)
     if not isinstance(meta, dict):
@@ -547,6 +547,13 @@ def load_measured(root: str | Path) -> MeasuredSet:
         raise _fail(meta_path, "format", repr(FORMAT), meta.get("format"))
     if meta.get("version") != VERSION:
         raise _fail(meta_path, "version", str(VERSION), meta.get("version"))
+    return meta_path, meta
+
+
+def load_measured(root: str | Path) -> MeasuredSet:
+    """Read and validate a measured folder (format in the module docstring); errors name file and field."""
+    root = Path(root)
+    meta_path, meta = read_header(root)
     kind = meta.get("kind")
     if kind == "meshes":
         raise _fail(meta_path, "kind", f"one of {KINDS} for the gap analysis (a meshes folder of final cloth meshes "

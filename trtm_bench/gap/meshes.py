@@ -30,7 +30,6 @@ mistake (millimetres, template units stated as metres) is named instead of compa
 from __future__ import annotations
 
 import csv
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -42,7 +41,7 @@ import numpy as np
 from trtm_bench.cloth.templates import ClothTemplate
 from trtm_bench.data.checks import field_error
 from trtm_bench.data.shards import DataError
-from trtm_bench.gap.measured import FORMAT, QUANTITIES, TIERS, VERSION, parse_cloth
+from trtm_bench.gap.measured import FORMAT, QUANTITIES, TIERS, VERSION, parse_cloth, read_header
 from trtm_bench.render.depth import ENCODINGS
 from trtm_bench.render.registration import template_unit_m, template_units_to_metres
 
@@ -84,15 +83,6 @@ class MeasuredMeshes:
 
 
 _fail = field_error
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: not valid JSON ({exc})") from None
 
 
 def parse_units(spec: Any, path: Path, template: ClothTemplate) -> float:
@@ -198,14 +188,7 @@ def check_size(vertices_m: np.ndarray, template: ClothTemplate, where: str) -> N
 def load_measured_meshes(root: str | Path) -> MeasuredMeshes:
     """Read and validate a meshes folder (format in the module docstring); errors name file, row and field."""
     root = Path(root)
-    meta_path = root / "measured.json"
-    meta = _read_json(meta_path)
-    if not isinstance(meta, dict):
-        raise _fail(meta_path, "<top level>", "a JSON object", type(meta).__name__)
-    if meta.get("format") != FORMAT:
-        raise _fail(meta_path, "format", repr(FORMAT), meta.get("format"))
-    if meta.get("version") != VERSION:
-        raise _fail(meta_path, "version", str(VERSION), meta.get("version"))
+    meta_path, meta = read_header(root)
     if meta.get("kind") != KIND:
         hint = " (paired and unpaired folders read with gap.measured.load_measured)" \
             if meta.get("kind") in ("paired", "unpaired") else ""
