@@ -14,6 +14,7 @@ model already trained is reused. Simu-RE runs only when the reconstruction check
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import logging
@@ -29,10 +30,11 @@ log = logging.getLogger("stages.trials")
 ROOT = Path(__file__).resolve().parents[1]  # the project: stages/ and trtm_bench/
 
 
-def code_files() -> list[str]:
+@functools.cache
+def code_files() -> tuple[str, ...]:
     """What the trials' results depend on besides the params: this script and every toolkit module
     it reaches through its imports (the stage's code deps in dvc.yaml cover the same)."""
-    return [str(f) for f in reached_files([Path(__file__).resolve()], ROOT)]
+    return tuple(str(f) for f in reached_files([Path(__file__).resolve()], ROOT))
 
 
 def fingerprint(params: dict, inputs: list[Path]) -> str:
@@ -61,7 +63,7 @@ def start_or_resume(out: Path, models: Path, print_: str) -> None:
             for child in d.iterdir():
                 shutil.rmtree(child) if child.is_dir() else child.unlink()
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(record, {"fingerprint": print_, "code": code_files()})
+    atomic_write_json(record, {"fingerprint": print_, "code": list(code_files())})
 
 
 def run(argv: list[str]) -> None:
