@@ -21,6 +21,7 @@ generate:
   template: template_square
   cloth_params: null    # null: the registered defaults; or a YAML file of ClothParams fields
   cloth_model: null     # or a named cloth model (cloth/params.py CLOTH_MODELS): symmetric | blender_fit
+  tier_ranges: paper    # named action ranges (cloth/tiers.py TIER_RANGES): paper | blender_fit
   extension: null       # or an extension.yaml of the gap stage (cloth + gripper slip + sensor calibration),
                         # e.g. reports/gap/extension.yaml; not together with cloth_params
   device: cpu

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import yaml
 
+from trtm_bench.cloth.tiers import tier_ranges
 from trtm_bench.data.generate import generate_tier
 from trtm_bench.gap.extend import generation_model
 
@@ -28,12 +29,13 @@ def main() -> None:
         raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, generate)")
     try:
         model = generation_model(gen.get("cloth_params"), gen.get("extension"), gen.get("cloth_model"))
+        ranges = tier_ranges(gen.get("tier_ranges") or "paper")
     except (OSError, ValueError) as exc:
-        raise SystemExit(f"{args.params}: generate.cloth_params / extension / cloth_model: {exc}") from None
+        raise SystemExit(f"{args.params}: generate.cloth_params / extension / cloth_model / tier_ranges: {exc}") from None
     generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),
                   seed=int(base["seed"]), shard_size=int(profile["shard_size"]), batch=int(profile["batch"]),
                   template=gen.get("template", "template_square"), **model, device=gen.get("device", "cpu"),
-                  image_size=int(gen.get("image_size", 224)))
+                  image_size=int(gen.get("image_size", 224)), ranges=ranges)
 
 
 if __name__ == "__main__":

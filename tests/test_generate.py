@@ -190,3 +190,25 @@ def test_shuffled_training_access_reads_each_shard_once(tmp_path, monkeypatch):
     for i in flat:
         small[i]
     assert len(reads) == 5
+
+
+def test_named_tier_ranges_reach_the_actions_and_the_manifest(tmp_path):
+    from trtm_bench.cloth.actions import DragRanges
+    from trtm_bench.cloth.tiers import TIER_RANGES, TierRanges, tier_ranges
+    from trtm_bench.errors import InputError
+
+    assert tier_ranges("paper") == TierRanges() and tier_ranges("paper").is_default
+    assert not tier_ranges("blender_fit").is_default and set(TIER_RANGES) >= {"paper", "blender_fit"}
+    with pytest.raises(InputError, match="tier ranges 'gentle'"):
+        tier_ranges("gentle")
+    plain = _small(tmp_path / "plain", count=2)
+    named = _small(tmp_path / "named", count=2, ranges=TierRanges())
+    assert "tier_ranges" not in plain and plain["config_sha256"] == named["config_sha256"]
+    high = _small(tmp_path / "high", count=2, ranges=TierRanges(drag=DragRanges(lift_low=0.2, lift_high=0.2)))
+    assert high["tier_ranges"]["drag"]["lift_high"] == 0.2 and high["config_sha256"] != plain["config_sha256"]
+    acts = [json.loads(a) for a in read_shard(tmp_path / "high" / shard_name(0))[schema.ACTIONS]]
+    assert [a[1]["lift_m"] for a in acts] == [0.2, 0.2]
+    low = [json.loads(a)[1]["lift_m"] for a in read_shard(tmp_path / "plain" / shard_name(0))[schema.ACTIONS]]
+    assert max(low) < 0.15
+    with pytest.raises(InputError, match="ranges"):
+        _small(tmp_path / "bad", count=2, ranges={"drag": {}})

@@ -74,9 +74,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from trtm_bench.data.generate import generate_tier
     from trtm_bench.gap.extend import generation_model
 
+    from trtm_bench.cloth.tiers import tier_ranges
+
     model = generation_model(args.cloth_params, args.extension, args.cloth_model)
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
                              batch=args.batch, template=args.template, **model, job=args.shard,
+                             ranges=tier_ranges(args.tier_ranges),
                              device=args.device, executor=args.executor, ray_address=args.ray_address,
                              ray_workers=args.ray_workers, image_size=args.image_size)
     print(f"{args.out}: {manifest['samples']} samples in {len(manifest['shards'])} shards")
@@ -186,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--cloth-model", default=None, metavar="NAME",
                      help="a named cloth model of cloth/params.py CLOTH_MODELS (default: symmetric, the ClothParams "
                           "defaults; blender_fit: calibrated towards the authors' Blender samples)")
+    gen.add_argument("--tier-ranges", default="paper", metavar="NAME",
+                     help="named action ranges of cloth/tiers.py TIER_RANGES (default: paper, our reading of the "
+                          "paper's Sec. III-A; blender_fit: fitted beside the blender_fit cloth model)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu")

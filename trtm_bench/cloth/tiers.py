@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -16,6 +16,42 @@ from trtm_bench.cloth.trajectory import GripperTrajectory
 log = logging.getLogger(__name__)
 
 TIERS = ("drag", "fold", "drop")
+
+
+@dataclass(frozen=True)
+class TierRanges:
+    """The action ranges of the three tiers (metres, seconds; `cloth.actions`)."""
+
+    drag: actions.DragRanges = field(default_factory=actions.DragRanges)
+    fold: actions.FoldRanges = field(default_factory=actions.FoldRanges)
+    drop: actions.DropRanges = field(default_factory=actions.DropRanges)
+
+    @property
+    def is_default(self) -> bool:
+        return self == TierRanges()
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        return {"drag": asdict(self.drag), "fold": asdict(self.fold), "drop": asdict(self.drop)}
+
+
+# Named action ranges (`trtm-bench generate --tier-ranges NAME`, params `generate.tier_ranges`).
+# paper: our reading of Sec. III-A (the defaults of `cloth.actions`).
+# blender_fit: fitted beside the blender_fit cloth model to the statistics of one seeded half of the authors'
+# Blender test samples (reports/calibration/models/ has the fit and the held-out half).
+TIER_RANGES: dict[str, TierRanges] = {
+    "paper": TierRanges(),
+    "blender_fit": TierRanges(drag=actions.DragRanges(lift_high=0.30)),
+}
+
+
+def tier_ranges(name: str) -> TierRanges:
+    """The named action ranges of `TIER_RANGES`."""
+    from trtm_bench.errors import InputError
+
+    try:
+        return TIER_RANGES[name]
+    except (KeyError, TypeError):
+        raise InputError(f"tier ranges {name!r}: expected one of {sorted(TIER_RANGES)}") from None
 
 
 def health_reasons(result: SimResult, faces: np.ndarray, template, table_height: float = 0.0,
@@ -71,20 +107,22 @@ def initial_state(sim: ClothSimulator, rng: np.random.Generator) -> tuple[np.nda
     return x, yaw
 
 
-def _stages(tier: str) -> list[Callable]:
+def _stages(tier: str, ranges: TierRanges) -> list[Callable]:
     if tier == "drag":
-        return [lambda x, t, rng, p: actions.sample_drag(x, t, rng)]
+        return [lambda x, t, rng, p: actions.sample_drag(x, t, rng, ranges.drag)]
     if tier == "fold":
-        f = lambda x, t, rng, p: actions.sample_fold(x, t, rng, thickness=p.thickness)
+        f = lambda x, t, rng, p: actions.sample_fold(x, t, rng, thickness=p.thickness, ranges=ranges.fold)
         return [f, f]
     if tier == "drop":
-        return [lambda x, t, rng, p: actions.sample_drop(x, t, rng)]
+        return [lambda x, t, rng, p: actions.sample_drop(x, t, rng, ranges.drop)]
     raise ValueError(f"unknown tier {tier!r}; expected one of {TIERS}")
 
 
 def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts: int = 5,
-                  slip: float = 0.0) -> TierBatch:
+                  slip: float = 0.0, ranges: TierRanges | None = None) -> TierBatch:
     """Simulate one tier for every seed, redrawing broken cloths with a new draw of the same seed.
+
+    `ranges`: the tiers' action ranges (`TierRanges`, default the `paper` ones of `TIER_RANGES`).
 
     `slip`: the grippers' pinch loses this fraction of their displacement
     (`GripperTrajectory.slipped`; a fitted gripper extension of the gap analysis), 0 for none.
@@ -92,7 +130,7 @@ def simulate_tier(sim: ClothSimulator, tier: str, seeds: list[int], max_attempts
     Draw a of seed s uses `numpy.random.default_rng([s, a])`, so results depend only on the seed,
     never on the batch they ran in. A seed still broken after `max_attempts` raises.
     """
-    stages = _stages(tier)
+    stages = _stages(tier, ranges or TierRanges())
     n = len(seeds)
     out_x = np.zeros((n, sim.template.n_vertices, 3))
     out_params: list[list[dict[str, Any]]] = [[] for _ in range(n)]

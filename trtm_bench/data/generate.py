@@ -18,7 +18,7 @@ import trtm_bench
 from trtm_bench.cloth.params import ClothParams, StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import get_template
-from trtm_bench.cloth.tiers import TIERS, simulate_tier
+from trtm_bench.cloth.tiers import TIERS, TierRanges, simulate_tier
 from trtm_bench.data import schema
 from trtm_bench.data.shards import MANIFEST, shard_files, shard_name, verify_shard, write_manifest, write_shard
 from trtm_bench.errors import InputError
@@ -114,6 +114,7 @@ class ShardSpec:
     image_size: int = 224
     slip: float = 0.0
     calibration: Calibration | None = None
+    ranges: TierRanges | None = None
 
 
 def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> tuple[int, int]:
@@ -130,7 +131,7 @@ def make_shard(spec: ShardSpec, index: int, out: str | Path, on_batch=None) -> t
     renders: dict[str, list[np.ndarray]] = {k: [] for k in (schema.HEIGHT, schema.DEPTH_U8, schema.SILHOUETTE,
                                                               schema.CAMERA, schema.VISIBLE)}
     for b0 in range(0, len(seeds), spec.batch):
-        res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch], slip=spec.slip)
+        res = simulate_tier(sim, spec.tier, seeds[b0:b0 + spec.batch], slip=spec.slip, ranges=spec.ranges)
         for key, value in observe(res.vertices, tmpl, spec.image_size, spec.calibration).items():
             renders[key].append(value)
         verts.append(res.vertices.astype(np.float32))
@@ -188,8 +189,11 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
                   step: StepParams | None = None, job: tuple[int, int] = (0, 1), device: str = "cpu",
                   progress: bool = True, executor: str = "local", ray_address: str | None = None,
                   ray_workers: int | None = None, image_size: int = 224, slip: float = 0.0,
-                  calibration: Calibration | None = None) -> dict[str, Any]:
+                  calibration: Calibration | None = None, ranges: TierRanges | None = None) -> dict[str, Any]:
     """Simulate `count` samples of `tier` into `out/shard-*.npz`; skips shards that already verify.
+
+    `ranges`: the tiers' action ranges (`cloth.tiers.TIER_RANGES`); recorded in the manifest (and part
+    of the shards' config) only when they differ from the `paper` defaults.
 
     `slip` and `calibration` extend the model beyond the cloth `params` (a gap analysis's fitted
     gripper and sensor layers, `gap.extend`): the grippers' pinch loses that fraction of their
@@ -225,6 +229,8 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
         raise GenerateError(f"slip: expected a number 0 <= slip < 1, got {slip!r}") from None
     if not 0.0 <= slip < 1.0:  # NaN too
         raise GenerateError(f"slip: expected 0 <= slip < 1, got {slip!r}")
+    if ranges is not None and not isinstance(ranges, TierRanges):
+        raise GenerateError(f"ranges: expected a cloth.tiers.TierRanges, got {type(ranges).__name__}")
     if executor not in ("local", "ray"):
         raise GenerateError(f"executor: expected 'local' or 'ray', got {executor!r}")
     try:
@@ -246,6 +252,9 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     if calibration is not None and not calibration.identity:
         meta["sensor_calibration"] = asdict(calibration)
         extended.append("sensor_calibration")
+    if ranges is not None and not ranges.is_default:
+        meta["tier_ranges"] = ranges.to_dict()
+        extended.append("tier_ranges")
     # Shards made under other settings or by other code are stale; the sample count only moves the last shard.
     config = {k: meta[k] for k in ("version", "code_sha256", "tier", "template", "seed", "shard_size", "image_size",
                                    "cloth_params", "step_params", *extended)}
@@ -267,7 +276,7 @@ def generate_tier(tier: str, count: int, out: str | Path, *, seed: int = 0, shar
     start = time.perf_counter()
     rejected = 0
     spec = ShardSpec(tier, count, seed, shard_size, batch, template, params, step, device, config_sha, image_size,
-                     float(slip), calibration)
+                     float(slip), calibration, ranges)
     if executor == "local":
         for s in todo:
             n, r = make_shard(spec, s, out, on_batch=lambda k: bar.update(k))
