@@ -75,7 +75,7 @@ manip:
   noise: two_scale                 # sensor noise on the observation of Simu-RE
   test_rotations: 8
   checkpoint: data/models/reconstruction/best.pt
-  counts: {smoke: 2, cpu: 20, paper: 500}      # crumpled cloths per tier and target
+  counts: {smoke: 1, cpu: 20, paper: 500}      # crumpled cloths per tier and target
   # the rollout extension of ours (policy "rollout"): the list's first `candidates` pairs flipped in the
   # simulator from the mesh in hand (Simu-GT and Simu-RE), each with the trials' fling and with every
   # fling of `variants` (overrides of `fling`), the best outcome the robot carries out cleanly taken;
@@ -84,6 +84,8 @@ manip:
   # tips (a corner group at its corner); targets: where it runs
   rollout: {candidates: 8, variants: [{forward: 0.10}, {stretch: 1.0}, {backward: 0.25}], partial_levels: 1,
             tip_levels: 1, targets: [triangle, rectangle]}
+  # the profiles' overrides of `rollout` (smoke: two pairs and the trials' fling only, every branch still run)
+  rollout_profiles: {smoke: {candidates: 2, variants: [], partial_levels: 0, tip_levels: 0}}
   baselines:
     smoke: {value_net_samples: 16, value_net_epochs: 5, vcd_samples: 16, vcd_epochs: 5, vcd_shots: 16}
     cpu: {value_net_samples: 256, value_net_epochs: 40, vcd_samples: 128, vcd_epochs: 25, vcd_shots: 100}

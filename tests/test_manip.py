@@ -598,3 +598,23 @@ def test_trials_stage_resumes_only_results_of_the_same_code_and_inputs(tmp_path,
     stage.start_or_resume(out, models, stage.fingerprint(params, [listing]))  # another list: start over
     assert not (out / "dual_arm").exists()
     assert json.loads((out / "provenance.json").read_text())["fingerprint"] == stage.fingerprint(params, [listing])
+
+
+def test_stage_params_take_the_profiles_counts_and_rollout_overrides(tmp_path):
+    import yaml
+
+    from trtm_bench.manip.cli import stage_params
+
+    manip = {"counts": {"smoke": 1, "cpu": 20}, "baselines": {"smoke": {"vcd_shots": 4}, "cpu": {"vcd_shots": 100}},
+             "rollout": {"candidates": 8, "variants": [{"stretch": 1.0}], "targets": ["triangle"]},
+             "rollout_profiles": {"smoke": {"candidates": 2, "variants": []}}}
+    path = tmp_path / "params.yaml"
+    for profile, count, candidates, variants in (("smoke", 1, 2, []), ("cpu", 20, 8, [{"stretch": 1.0}])):
+        path.write_text(yaml.safe_dump({"base": {"profile": profile, "seed": 0}, "manip": manip}))
+        p = stage_params(str(path))
+        assert (p["count"], p["rollout"]["candidates"], p["rollout"]["variants"]) == (count, candidates, variants)
+        assert p["rollout"]["targets"] == ["triangle"]
+    with (tmp_path / "params.yaml").open("w") as fh:
+        yaml.safe_dump({"base": {"profile": "paper", "seed": 0}, "manip": manip}, fh)
+    with pytest.raises(SystemExit, match="manip.counts"):
+        stage_params(str(path))
