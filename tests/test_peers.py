@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from trtm_bench.bench import peers
 from trtm_bench.bench.episodes import drop_episode, fold_episode
+from trtm_bench.bench.peers import common
 from trtm_bench.cloth.params import ClothParams
 from trtm_bench.cloth.templates import ClothTemplate, square
 
@@ -56,9 +59,9 @@ def test_match_vertices_rejects_non_bijection_and_far_matches(tiny: ClothTemplat
 
 
 def test_substeps_never_exceed_the_requested_step() -> None:
-    n, dt = peers._substeps(1 / 240, 1e-3)
+    n, dt = common._substeps(1 / 240, 1e-3)
     assert n == 5 and dt <= 1e-3 and abs(n * dt - 1 / 240) < 1e-15
-    assert peers._substeps(1 / 240, 1 / 240) == (1, 1 / 240)
+    assert common._substeps(1 / 240, 1 / 240) == (1, 1 / 240)
 
 
 def test_mappings_hit_their_targets() -> None:
@@ -100,24 +103,38 @@ def test_blender_script_compiles() -> None:
     compile(peers.BLENDER_SCRIPT, "trtm_blender_peer.py", "exec")
 
 
+def test_run_blender_hands_the_package_script_to_the_interpreter(tiny: ClothTemplate, tiny_drop, tmp_path) -> None:
+    # An interpreter that keeps the script it is given and fails: the script Blender would run is the
+    # package's `blender_cloth_script.py`, byte for byte, written as trtm_blender_peer.py.
+    kept = tmp_path / "kept.py"
+    exe = tmp_path / "python"
+    exe.write_text(f'#!/bin/sh\nbasename "$1" > "{tmp_path}/name"\ncp "$1" "{kept}"\nexit 3\n')
+    exe.chmod(0o755)
+    with pytest.raises(RuntimeError, match="exit 3"):
+        peers.run_blender(tiny_drop, tiny, blender_python=str(exe))
+    assert (tmp_path / "name").read_text().strip() == "trtm_blender_peer.py"
+    assert kept.read_bytes() == peers.BLENDER_SCRIPT_PATH.read_bytes() == peers.BLENDER_SCRIPT.encode()
+    assert peers.BLENDER_SCRIPT_PATH.parent == Path(peers.__file__).parent
+
+
 def test_missing_engine_names_its_package(monkeypatch) -> None:
-    monkeypatch.setitem(peers._PACKAGES, "mujoco", "no_such_mujoco_package")
+    monkeypatch.setitem(common._PACKAGES, "mujoco", "no_such_mujoco_package")
     with pytest.raises(peers.PeerUnavailableError, match="no_such_mujoco_package"):
-        peers._require("mujoco")
+        common._require("mujoco")
 
 
 def test_regrasp_is_rejected(tiny: ClothTemplate, tiny_drop) -> None:
     ep = drop_episode(tiny, height=0.1, hold_s=0.05, settle_s=0.01)
     ep.trajectory.active[0, 0, 3] = False
     with pytest.raises(ValueError, match="one grasp interval"):
-        peers._check_inputs(ep, tiny)
+        common._check_inputs(ep, tiny)
 
 
 def test_sewn_templates_are_rejected() -> None:
     from trtm_bench.cloth.templates import shirt
     tpl = shirt()
     with pytest.raises(NotImplementedError, match="seams"):
-        peers._check_inputs(drop_episode(tpl), tpl)
+        common._check_inputs(drop_episode(tpl), tpl)
 
 
 # --- pybullet ---------------------------------------------------------------------------------------
