@@ -162,6 +162,7 @@ _COMMANDS = (
     "trtm_bench.report.cli",          # report tables
     "trtm_bench.gap.cli",             # gap
     "trtm_bench.report.calibration_cli",  # calibrate compare | release-meshes
+    "trtm_bench.report.model_card_cli",   # export-model
 )
 
 
@@ -254,7 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")
     rec.add_argument("input")
-    rec.add_argument("--checkpoint", required=True)
+    rec.add_argument("--checkpoint", required=True,
+                     help="the network: a best.pt of `trtm-bench train`, or a model folder of `trtm-bench "
+                          "export-model` (or its model.safetensors)")
     rec.add_argument("--out", required=True)
     rec.add_argument("--no-test-aug", action="store_true", help="no 8-rotation test-time selection")
     rec.set_defaults(func=cmd_reconstruct)

@@ -42,7 +42,8 @@ def _sources(text: str) -> tuple[str, ...]:
 def register(sub) -> None:
     """Adds `evaluate` to the `trtm-bench` subcommands (an argparse subparsers object)."""
     ev = sub.add_parser("evaluate", help="metrics of a checkpoint on the Table 1 sources, as JSON")
-    ev.add_argument("--checkpoint", required=True, help="a best.pt of `trtm-bench train`")
+    ev.add_argument("--checkpoint", required=True, help="a best.pt of `trtm-bench train`, or a model folder of "
+                    "`trtm-bench export-model` (or its model.safetensors)")
     ev.add_argument("--variant", required=True, help="model variant name (a Table 2 row, e.g. synthetic_trained)")
     ev.add_argument("--out", required=True, help="the result JSON")
     ev.add_argument("--synthetic", help="a generated data folder (T_simu: its --split split)")

@@ -128,12 +128,20 @@ def _sha256(path: Path) -> str:
 
 
 def load_model(checkpoint: str | Path):
-    """Returns the network of a checkpoint (loaded with `weights_only=True`), in eval mode, and its record."""
+    """Returns the network of a checkpoint (loaded with `weights_only=True`) or of an exported model
+    folder (safetensors, `trtm-bench export-model`), in eval mode, and its record: path, sha256 of the
+    file the weights came from, epoch, model config and, for an export, `exported_from` (the file name
+    and sha256 of the checkpoint it was made from)."""
     from trtm_bench.model.checkpoint import load_model as load_network
 
     model, cfg, ck = load_network(checkpoint)
-    record = {"path": str(checkpoint), "sha256": _sha256(Path(checkpoint)), "epoch": ck.get("epoch"),
-              "model_config": ck["model_config"]}
+    export = ck.get("export")
+    if export is not None:  # the sha256 of model.safetensors, checked against config.json by the loader
+        record = {"path": str(checkpoint), "sha256": export["weights"]["sha256"], "epoch": ck.get("epoch"),
+                  "model_config": ck["model_config"], "exported_from": export.get("checkpoint")}
+    else:
+        record = {"path": str(checkpoint), "sha256": _sha256(Path(checkpoint)), "epoch": ck.get("epoch"),
+                  "model_config": ck["model_config"]}
     return model, cfg, record
 
 
@@ -319,7 +327,8 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
     """Returns the evaluation result of one checkpoint on the Table 1 sources (schema: `RESULT_SCHEMA`).
 
     Args:
-        checkpoint: a `best.pt` of `model.train` (loaded with weights_only).
+        checkpoint: a `best.pt` of `model.train` (loaded with weights_only), or a model folder of
+            `trtm-bench export-model` (or its `model.safetensors`).
         variant: the name of the model variant (a Table 2 row key, e.g. "synthetic_trained").
         synthetic: a generated data folder; its `synthetic_split` split is T_simu.
         release: the TRTM release root (`<cloth>/{simu,real}/<release_split>`).

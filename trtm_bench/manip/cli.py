@@ -230,7 +230,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", choices=("gt", "re"), default="gt", help="Simu-GT or Simu-RE (needs --checkpoint)")
     p.add_argument("--count", type=int, required=True, help="trials per tier")
     p.add_argument("--tiers", type=_words, default=TIERS, help="comma-separated (default drag,fold,drop)")
-    p.add_argument("--checkpoint", help="reconstruction GNN checkpoint for --mesh re")
+    p.add_argument("--checkpoint", help="reconstruction GNN for --mesh re: a best.pt of `trtm-bench train`, "
+                   "or a model folder of `trtm-bench export-model`")
     p.add_argument("--noise", default="two_scale", help="sensor noise on the observation (render.sensor name)")
     p.add_argument("--test-rotations", type=int, default=8, help="8: the authors' test-time selection; 1: plain")
     p.add_argument("--seed", type=int, default=0)

@@ -124,7 +124,8 @@ class ReconstructionSource:
 
     @classmethod
     def from_checkpoint(cls, path: str, template: ClothTemplate, **kwargs) -> ReconstructionSource:
-        """A source whose model is loaded from a training checkpoint (`model.checkpoint.load_model`)."""
+        """A source whose model is loaded from a training checkpoint or an exported model folder
+        (`model.checkpoint.load_model`)."""
         from trtm_bench.model.checkpoint import load_model
 
         return cls(load_model(path, template)[0], template, **kwargs)

@@ -83,6 +83,7 @@ def reconstruct(inputs: str | Path, checkpoint: str | Path, out: str | Path, tes
     for every depth image under `inputs`, at the image's place in the input tree mirrored under `out`
     (`inputs/a/000000.real_depth.png` -> `out/a/000000.real.{obj,txt}`); returns the number of images.
 
+    `checkpoint`: a training checkpoint (`.pt`) or an exported model folder (`model.checkpoint.load_model`).
     Every image is read and checked before the model runs, and the meshes are written beside `out`
     first and moved in at the end: a bad image or a failure writes nothing.
     """
