@@ -15,10 +15,14 @@ from trtm_bench.data import schema
 from trtm_bench.data.shards import DataError, read_manifest, read_shard, sha256_file
 
 SPLITS = ("train", "val", "test", "all")
+# The default assignment of samples to splits: train and val fractions (the rest is test), and the seed.
+SPLIT_FRACTIONS = (0.90, 0.05)
+SPLIT_SEED = 0
 
 
-def _split_of(sample_index: int, seed: int, fractions: tuple[float, float]) -> str:
-    """A sample's split, from a hash of its index: stable when the set grows."""
+def split_of(sample_index: int, seed: int = SPLIT_SEED, fractions: tuple[float, float] = SPLIT_FRACTIONS) -> str:
+    """A sample's split ("train", "val" or "test"), from a hash of its index within its tier: stable
+    when the set grows."""
     u = np.random.default_rng([seed, sample_index]).random()
     return "train" if u < fractions[0] else ("val" if u < fractions[0] + fractions[1] else "test")
 
@@ -39,7 +43,7 @@ class ShardDataset(Dataset):
     """
 
     def __init__(self, root: str | Path, split: str = "all", tiers: tuple[str, ...] | None = None,
-                 split_fractions: tuple[float, float] = (0.90, 0.05), split_seed: int = 0,
+                 split_fractions: tuple[float, float] = SPLIT_FRACTIONS, split_seed: int = SPLIT_SEED,
                  cache_shards: int | None = 2) -> None:
         if split not in SPLITS:
             raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
@@ -65,7 +69,7 @@ class ShardDataset(Dataset):
                 self._expected[d / shard["file"]] = shard
                 for r in range(shard["count"]):
                     sample = shard["first_sample"] + r
-                    if split == "all" or _split_of(sample, split_seed, split_fractions) == split:
+                    if split == "all" or split_of(sample, split_seed, split_fractions) == split:
                         self._index.append((d / shard["file"], r, manifest["tier"]))
 
     def fingerprint(self) -> str:

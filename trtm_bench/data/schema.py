@@ -1,6 +1,8 @@
-"""Names of the fields of a sample and of a shard, in one place."""
+"""Names of the fields of a sample and of a shard, and what each holds, in one place."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 SCHEMA_VERSION = 2
 
@@ -24,3 +26,44 @@ SHARD_ARRAYS = (VERTICES, SEED, ATTEMPTS, ACTIONS, SAMPLE_INDEX, HEIGHT, DEPTH_U
 # Keys a loader adds from the arrays above.
 KEYPOINTS_XYZ = "keypoints_xyz"          # [9, 3] metres
 KEYPOINTS_VISIBLE = "keypoints_visible"  # [9] bool
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    """What one array of a shard holds: the dataset cards' table and the published formats' types come
+    from here.
+
+    Args:
+        dtype: the numpy dtype name of the stored array ("str" for text).
+        shape: the shape of one sample's value (of the whole shard's for a per-shard constant), e.g.
+            ("V", 3); () for a scalar.
+        per_shard: one array for the shard (the template's keypoints and faces), not one per sample.
+        meaning: what the values are, with units.
+    """
+
+    dtype: str
+    shape: tuple[str | int, ...]
+    per_shard: bool
+    meaning: str
+
+
+FIELDS: dict[str, FieldDoc] = {
+    VERTICES: FieldDoc("float32", ("V", 3), False,
+                       "final cloth vertices, metres, world frame (z up, table at z = 0)"),
+    SEED: FieldDoc("int64", (), False, "the sample's seed (a function of the base seed, tier and sample index only)"),
+    ATTEMPTS: FieldDoc("int64", (), False,
+                       "draws it took to get a sound cloth (broken ones are redrawn, never written)"),
+    ACTIONS: FieldDoc("str", (), False,
+                      "JSON list of what was done: initial yaw, then each action's drawn parameters"),
+    SAMPLE_INDEX: FieldDoc("int64", (), False, "index of the sample within its tier"),
+    HEIGHT: FieldDoc("float16", ("H", "W"), False,
+                     "height above the table of the surface seen from the top, metres; 0 off the cloth"),
+    DEPTH_U8: FieldDoc("uint8", ("H", "W"), False,
+                       "the authors' 8-bit encoding of the same image (background 255, flat cloth ~193)"),
+    SILHOUETTE: FieldDoc("bool", ("H", "W"), False, "pixels the cloth covers"),
+    CAMERA: FieldDoc("float64", (4,), False,
+                     "registered camera: image centre x, y (m), pixel size on the table (m), pinhole height (m)"),
+    VISIBLE: FieldDoc("bool", ("V",), False, "vertex visible from the top (paper Eq. 7)"),
+    KEYPOINTS: FieldDoc("int64", (9,), True, "keypoint vertex indices (authors' order)"),
+    FACES: FieldDoc("int64", ("F", 3), True, "the template's triangles"),
+}
