@@ -49,6 +49,24 @@ stages:
     plots:
       - reports/dataset_samples.png:
           cache: false
+  publish:
+    # the generated set as a Hugging Face dataset folder (Parquet, card) with its Croissant description
+    cmd: python stages/publish.py
+    deps:
+      - stages/publish.py
+      - trtm_bench/__init__.py
+      - trtm_bench/cloth
+      - trtm_bench/data
+      - trtm_bench/errors.py
+      - trtm_bench/io.py
+      - trtm_bench/render
+      - data/synthetic/drag
+      - data/synthetic/fold
+      - data/synthetic/drop
+    params:
+      - publish
+    outs:
+      - data/published
   calibration:
     # the cloths' statistics and an energy test against each half of the authors' Blender samples
     cmd: python stages/calibration.py

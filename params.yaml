@@ -26,6 +26,12 @@ generate:
   device: cpu
   image_size: 224       # registered top-view images (the authors' network input size)
 
+publish:
+  # trtm-bench publish data/synthetic data/published: Parquet files of at most rows_per_file samples, in row
+  # groups of rows_per_group (what a streaming reader holds at a time: 100 samples are ~13 MB at 224 px)
+  rows_per_file: 2000
+  rows_per_group: 100
+
 train:
   lr: 1.0e-4
   lr_decay_every: 100

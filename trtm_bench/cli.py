@@ -155,6 +155,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 # Packages that add their own verbs (each module has `register(subparsers)`).
 _COMMANDS = (
     "trtm_bench.data.labels_cli",     # import-labels, propose-labels
+    "trtm_bench.data.publish_cli",    # publish, card
     "trtm_bench.manip.cli",           # trial dual-arm | single-arm
     "trtm_bench.robot.cli",           # robot urdf | check
     "trtm_bench.log.cli",             # view, episodes
