@@ -19,9 +19,10 @@ profiles:
 
 generate:
   template: template_square
-  cloth_params: null    # null: the registered defaults; or a YAML file of ClothParams fields
-  cloth_model: null     # or a named cloth model (cloth/params.py CLOTH_MODELS): symmetric | blender_fit
-  tier_ranges: paper    # named action ranges (cloth/tiers.py TIER_RANGES): paper | blender_fit
+  cloth_params: null    # or a YAML file of ClothParams fields (then cloth_model: null)
+  cloth_model: blender_fit  # a named cloth model (cloth/params.py CLOTH_MODELS): blender_fit (calibrated towards the
+                            # authors' Blender samples) | symmetric (the model before); null with cloth_params/extension
+  tier_ranges: blender_fit  # named action ranges (cloth/tiers.py TIER_RANGES): blender_fit | paper (the ranges before)
   extension: null       # or an extension.yaml of the gap stage (cloth + gripper slip + sensor calibration),
                         # e.g. reports/gap/extension.yaml; not together with cloth_params
   device: cpu

@@ -29,7 +29,7 @@ def main() -> None:
         raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, generate)")
     try:
         model = generation_model(gen.get("cloth_params"), gen.get("extension"), gen.get("cloth_model"))
-        ranges = tier_ranges(gen.get("tier_ranges") or "paper")
+        ranges = tier_ranges(gen.get("tier_ranges") or "paper")  # unset: the ranges of every set before calibration
     except (OSError, ValueError) as exc:
         raise SystemExit(f"{args.params}: generate.cloth_params / extension / cloth_model / tier_ranges: {exc}") from None
     generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),

@@ -74,9 +74,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from trtm_bench.data.generate import generate_tier
     from trtm_bench.gap.extend import generation_model
 
+    from trtm_bench.cloth.params import DEFAULT_CLOTH_MODEL
     from trtm_bench.cloth.tiers import tier_ranges
 
-    model = generation_model(args.cloth_params, args.extension, args.cloth_model)
+    # the default cloth model unless a parameter file or an extension says otherwise
+    named = args.cloth_model or (None if args.cloth_params or args.extension else DEFAULT_CLOTH_MODEL)
+    model = generation_model(args.cloth_params, args.extension, named)
     manifest = generate_tier(args.tier, args.count, args.out, seed=args.seed, shard_size=args.shard_size,
                              batch=args.batch, template=args.template, **model, job=args.shard,
                              ranges=tier_ranges(args.tier_ranges),
@@ -189,11 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--template", choices=sorted(TEMPLATES), default="template_square")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
     gen.add_argument("--cloth-model", default=None, metavar="NAME",
-                     help="a named cloth model of cloth/params.py CLOTH_MODELS (default: symmetric, the ClothParams "
-                          "defaults; blender_fit: calibrated towards the authors' Blender samples)")
-    gen.add_argument("--tier-ranges", default="paper", metavar="NAME",
-                     help="named action ranges of cloth/tiers.py TIER_RANGES (default: paper, our reading of the "
-                          "paper's Sec. III-A; blender_fit: fitted beside the blender_fit cloth model)")
+                     help="a named cloth model of cloth/params.py CLOTH_MODELS (default: blender_fit, calibrated "
+                          "towards the authors' Blender samples, unless --cloth-params or --extension is given; "
+                          "symmetric: the ClothParams defaults, the model of every set made before the calibration)")
+    gen.add_argument("--tier-ranges", default="blender_fit", metavar="NAME",
+                     help="named action ranges of cloth/tiers.py TIER_RANGES (default: blender_fit, fitted beside "
+                          "the blender_fit cloth model; paper: our first reading of the paper's Sec. III-A)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu")

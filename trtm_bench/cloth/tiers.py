@@ -36,12 +36,17 @@ class TierRanges:
 
 # Named action ranges (`trtm-bench generate --tier-ranges NAME`, params `generate.tier_ranges`).
 # paper: our reading of Sec. III-A (the defaults of `cloth.actions`).
-# blender_fit: fitted beside the blender_fit cloth model to the statistics of one seeded half of the authors'
-# Blender test samples (reports/calibration/models/ has the fit and the held-out half).
+# blender_fit: fitted beside the blender_fit cloth model to the coverage, top and mean height of one seeded half
+# of the authors' Blender test samples (reports/calibration/models/ has the fit and the held-out half): drags
+# lifted up to 0.30 m (was 0.15), folds carried at least 0.7 of the way across (was 0.4) on arcs up to 0.20 m
+# (was 0.12), so their folds pile as high as theirs.
 TIER_RANGES: dict[str, TierRanges] = {
     "paper": TierRanges(),
-    "blender_fit": TierRanges(drag=actions.DragRanges(lift_high=0.30)),
+    "blender_fit": TierRanges(drag=actions.DragRanges(lift_high=0.30),
+                              fold=actions.FoldRanges(reach_low=0.7, arc_high=0.20)),
 }
+# What `trtm-bench generate` and the pipeline draw unless told otherwise.
+DEFAULT_TIER_RANGES = "blender_fit"
 
 
 def tier_ranges(name: str) -> TierRanges:
