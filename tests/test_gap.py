@@ -74,6 +74,8 @@ def cases(tmp_path_factory):
     plan.append(("two", [str(rng.choice(PHYSICS)), str(rng.choice(SENSOR))], 60))
     # two linear sensor effects: each fitted alone is biased by the other
     plan.append(("two_sensor", ["depth_calibration", "tilt"], 61))
+    # effects outside the library (one optical, one physical): nothing to name, the gap unexplained
+    plan += [(f"outside_{c}", [c], 70 + k) for k, c in enumerate(rig.OUTSIDE)]
     for label, names, seed in plan:
         rng = np.random.default_rng(seed)
         hidden = {n: rig.draw_effect(n, rng) for n in names}
@@ -99,6 +101,38 @@ def test_null_case_names_nothing(cases):
     _, result = cases["null"]
     assert result.named == []
     assert len(result.rounds) == 1 and not any(f.significant for f in result.rounds[0])
+
+
+def test_null_case_is_explained_down_to_its_noise(cases):
+    _, result = cases["null"]
+    assert result.unexplained is False
+    gof = result.adequacy
+    assert all(r["ratio"] < 1.1 for r in gof["observables"].values())
+    assert not gof["observables"]["depth"]["whiteness"]["structured"]
+    assert gof["unexplained_episodes"] == []
+
+
+def test_a_sensor_effect_outside_the_library_names_nothing_and_is_unexplained(cases):
+    """Fringes look like extra depth noise to the likelihood, but they are not white: the noise cause is
+    refused for a structured residual, nothing is named, and the verdict says where the residual sits."""
+    _, result = cases["outside_stripes"]
+    assert result.named == [], f"stripes (outside the library) hidden, {result.named} named"
+    noise = next(f for f in result.rounds[0] if f.name == "depth_noise")
+    assert noise.gain_low > 0 and not noise.significant and "structured" in noise.refused
+    assert result.unexplained is True
+    gof = result.adequacy
+    assert gof["unexplained_observables"] == ["depth"] and gof["observables"]["depth"]["whiteness"]["structured"]
+    assert gof["where"]["pattern"] == "periodic"
+    assert set(gof["unexplained_episodes"]) == {e["episode"] for e in gof["episodes"] if e["depth"].get("values")}
+
+
+def test_a_physical_effect_outside_the_library_is_unexplained(cases):
+    """A shrunk cloth: whatever the library's causes make of it, the extended model does not reach the noise."""
+    hidden, result = cases["outside_shrinkage"]
+    assert result.unexplained is True
+    gof = result.adequacy
+    assert {"keypoints", "tracks"} <= set(gof["unexplained_observables"])
+    assert gof["observables"]["keypoints"]["ratio"] > 3
 
 
 @pytest.mark.parametrize("case", ["two", "two_sensor"])
@@ -255,8 +289,12 @@ def test_command_writes_report_json_figures_and_extension(tmp_path, world):
     assert args.func(args) == 0
     data = json.loads((tmp_path / "out" / "gap.json").read_text())
     assert data["named_causes"] == [] and data["kind"] == "paired"
-    for name in ("gap.md", "gap_ranking.png", "gap_residuals.png", "cloth_params.yaml", "extension.yaml"):
+    assert data["unexplained"] is False and data["goodness_of_fit"]["observables"]["depth"]["values"] > 0
+    for name in ("gap.md", "gap_ranking.png", "gap_residuals.png", "gap_unexplained.png", "cloth_params.yaml",
+                 "extension.yaml"):
         assert (tmp_path / "out" / name).stat().st_size > 0
+    md = (tmp_path / "out" / "gap.md").read_text()
+    assert "No gap:" in md and "**Unexplained: no.**" in md
     assert ClothParams.load(tmp_path / "out" / "cloth_params.yaml") == ClothParams()
 
 

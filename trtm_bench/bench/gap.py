@@ -20,6 +20,16 @@ depth_noise        sigma grows by 3-8 mm per m^2 of distance squared (1.7-4.5 mm
 depth_calibration  scale error 3-8 % and offset 1-3 mm
 tilt               camera 0.6-1.5 degrees off the table normal, in a random direction
 =================  ==========================================================================
+
+Effects outside the analysis' library (`OUTSIDE`: no cause models them; the analysis should name
+nothing and say the gap is unexplained):
+
+=================  ==========================================================================
+stripes            a structured-light sensor's fringe artefact: depth error A sin(2 pi x / L + phi),
+                   A 2-4 mm, L 4-8 pixels, along a random image direction
+shrinkage          a washed cloth 4-7 % smaller than the template the folder states (it lies flat,
+                   and is measured and grasped, at its own size)
+=================  ==========================================================================
 """
 
 from __future__ import annotations
@@ -47,6 +57,7 @@ log = logging.getLogger(__name__)
 
 HIDDEN = ("thickness", "bending", "anisotropy", "friction", "air_drag", "stretch", "gripper_slip",
           "depth_noise", "depth_calibration", "tilt")
+OUTSIDE = ("stripes", "shrinkage")
 SIDE_M = 0.30
 RESOLUTION = 11
 IMAGE_PX = 64
@@ -86,16 +97,26 @@ def draw_effect(name: str, rng: np.random.Generator) -> dict[str, float]:
     if name == "tilt":
         angle = math.radians(rng.uniform(0.6, 1.5)); heading = rng.uniform(0, 2 * math.pi)
         return {"tilt_x": math.tan(angle) * math.cos(heading), "tilt_y": math.tan(angle) * math.sin(heading)}
-    raise ValueError(f"unknown hidden effect {name!r}; expected one of {HIDDEN}")
+    if name == "stripes":
+        return {"stripe_amplitude_m": float(rng.uniform(0.002, 0.004)),
+                "stripe_period_px": float(rng.uniform(4.0, 8.0)), "stripe_phase": float(rng.uniform(0, 2 * math.pi)),
+                "stripe_heading": float(rng.uniform(0, math.pi))}
+    if name == "shrinkage":
+        return {"rest_scale": float(1.0 - rng.uniform(0.04, 0.07))}
+    raise ValueError(f"unknown hidden effect {name!r}; expected one of {HIDDEN + OUTSIDE}")
 
 
-def protocol(template=None) -> list[dict[str, Any]]:
+def protocol(template=None, rest_scale: float = 1.0) -> list[dict[str, Any]]:
     """The rig's calibration protocol: 16 episodes of a flat cloth (hang, fold along x and y, drag, toss).
 
+    `rest_scale`: the cloth's true size against the template (a shrunk cloth lies flat at that size,
+    and that is where its vertices are measured and grasped).
     Each item: initial vertices `[V, 3]`, grippers (vertices, positions `[T, 3]`, active `[T]`), settle frames.
     """
     t = template or _rig_template()
     x0 = t.vertices_rest.copy(); x0[:, 2] += 0.0025
+    centre = x0[:, :2].mean(axis=0)
+    x0[:, :2] = centre + rest_scale * (x0[:, :2] - centre)
     c = t.corners  # bl, br, tl, tr
     mid = {"bottom": t.keypoints[1], "left": t.keypoints[3], "right": t.keypoints[5], "top": t.keypoints[7]}
     eps = []
@@ -143,6 +164,8 @@ def _params_for(effect: dict[str, float]) -> ClothParams:
         ch["air_drag"] = effect["air_drag"]
     if "stretch_factor" in effect:
         ch["stretch_stiffness"] = p.stretch_stiffness * effect["stretch_factor"]
+    if "rest_scale" in effect:
+        ch["rest_scale"] = effect["rest_scale"]
     return p.replace(**ch)
 
 
@@ -196,10 +219,10 @@ def write_world(out: str | Path, hidden: dict[str, dict[str, float]], seed: int 
     out = Path(out)
     rng = np.random.default_rng([seed, 7])
     t = _rig_template()
-    eps = protocol(t)
     effect: dict[str, float] = {}
     for v in hidden.values():
         effect.update(v)
+    eps = protocol(t, effect.get("rest_scale", 1.0))
     final, tracks = _simulate(t, eps, _params_for(effect), effect.get("slip", 0.0))
     cam = Registration(np.zeros(2), PIXEL_M, IMAGE_PX, CAMERA_HEIGHT_M)
     heights = render_heights(final, t.faces, cam)
@@ -209,6 +232,10 @@ def write_world(out: str | Path, hidden: dict[str, dict[str, float]], seed: int 
     h = np.where(cloth, heights, 0.0)
     h = (1 + effect.get("depth_scale", 0.0)) * h + effect.get("depth_offset_m", 0.0)
     h = h + effect.get("tilt_x", 0.0) * x_m + effect.get("tilt_y", 0.0) * y_m
+    if "stripe_amplitude_m" in effect:
+        u = (math.cos(effect["stripe_heading"]) * cols + math.sin(effect["stripe_heading"]) * rows)
+        h = h + effect["stripe_amplitude_m"] * np.sin(2 * math.pi * u / effect["stripe_period_px"]
+                                                      + effect["stripe_phase"])
     sigma = DEPTH_SIGMA_M + effect.get("noise_b", 0.0) * (CAMERA_HEIGHT_M - h) ** 2
     h = h + rng.standard_normal(h.shape) * sigma
     lines = io.StringIO()
@@ -256,7 +283,7 @@ def write_world(out: str | Path, hidden: dict[str, dict[str, float]], seed: int 
 
 
 def run_bench(seeds: int = 3, causes: tuple[str, ...] = HIDDEN, pairs: int = 3, nulls: int = 3,
-              out: str | Path | None = None) -> dict[str, Any]:
+              out: str | Path | None = None, outside: tuple[str, ...] = OUTSIDE) -> dict[str, Any]:
     """Sweep hidden effects: `seeds` cases per cause, `pairs` two-effect cases, `nulls` null cases.
 
     Returns the confusion counts (hidden cause -> named cause -> count, "none" for nothing named),
@@ -276,6 +303,7 @@ def run_bench(seeds: int = 3, causes: tuple[str, ...] = HIDDEN, pairs: int = 3, 
         a, b = rng.choice(list(causes), 2, replace=False)
         plan.append((f"{a}+{b}", [str(a), str(b)], 5000 + s))
     plan += [("none", [], 6000 + s) for s in range(nulls)]
+    plan += [(f"outside:{c}", [c], 7000 + 100 * k + s) for k, c in enumerate(outside) for s in range(seeds)]
     confusion: dict[str, dict[str, int]] = {}
     cases, trials, false = [], 0, 0
     with tempfile.TemporaryDirectory() as tmp:
@@ -294,11 +322,17 @@ def run_bench(seeds: int = 3, causes: tuple[str, ...] = HIDDEN, pairs: int = 3, 
                 if n not in hidden:
                     trials += 1; false += n in result.named
             cases.append({"hidden": hidden, "named": result.named, "first": result.named[:1],
-                          "fitted": {n: result.named_fit(n).values for n in result.named}, "seconds": dt})
+                          "fitted": {n: result.named_fit(n).values for n in result.named}, "seconds": dt,
+                          "unexplained": result.unexplained,
+                          "unexplained_observables": result.adequacy.get("unexplained_observables", [])})
+    inside = [c for c in cases if not set(c["hidden"]) & set(OUTSIDE)]
+    singles = [c for c in inside if len(c["hidden"]) == 1]
     return {"confusion": confusion, "false_positive_rate": false / max(trials, 1), "trials": trials,
             "cases": cases, "first_correct": sum(bool(c["named"]) and c["named"][0] in c["hidden"]
-                                                  for c in cases if len(c["hidden"]) == 1) /
-            max(1, sum(len(c["hidden"]) == 1 for c in cases))}
+                                                  for c in singles) / max(1, len(singles)),
+            # the verdict of the goodness-of-fit test: outside-library worlds should be unexplained, the rest not
+            "unexplained": {"outside_library": [c["unexplained"] for c in cases if set(c["hidden"]) & set(OUTSIDE)],
+                            "in_library": [c["unexplained"] for c in inside]}}
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -311,6 +345,12 @@ def format_table(report: dict[str, Any]) -> str:
         lines.append(label[:29].ljust(30) + " ".join(str(row.get(c, 0)).rjust(8) for c in cols))
     lines.append(f"false-positive rate {report['false_positive_rate']:.3f} over {report['trials']} trials; "
                  f"hidden cause named first in {report['first_correct']:.0%} of single-cause cases")
+    u = report.get("unexplained") or {}
+    for key, label in (("outside_library", "worlds with an effect outside the library"),
+                       ("in_library", "worlds with effects of the library or none")):
+        v = u.get(key) or []
+        if v:
+            lines.append(f"unexplained (goodness of fit rejects) in {sum(bool(x) for x in v)} of {len(v)} {label}")
     return "\n".join(lines)
 
 
@@ -322,9 +362,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--pairs", type=int, default=3)
     parser.add_argument("--nulls", type=int, default=3)
+    parser.add_argument("--no-outside", action="store_true", help="skip the worlds with effects outside the library")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
-    report = run_bench(args.seeds, pairs=args.pairs, nulls=args.nulls)
+    report = run_bench(args.seeds, pairs=args.pairs, nulls=args.nulls, outside=() if args.no_outside else OUTSIDE)
     if args.json:
         atomic_write_json(args.json, report)
     print(format_table(report))

@@ -12,8 +12,13 @@ log = logging.getLogger(__name__)
 
 def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | None = None, seed: int = 0,
             alpha: float = 0.05, grid_n: int = 7, n_sim: int = 24, image_px: int = 180, device: str = "cpu",
-            max_causes: int = 3, progress: bool = True) -> dict[str, Any]:
-    """Analyse a measured folder (paired or unpaired), write the extension and the report; returns gap.json."""
+            max_causes: int = 3, progress: bool = True, strain_bound: float | None = None) -> dict[str, Any]:
+    """Analyse a measured folder (paired or unpaired), write the extension and the report; returns gap.json.
+
+    `strain_bound`: the largest structural edge strain a sound simulated cloth may show (paired; default
+    `gap.forward.STRAIN_BOUND`, the tiers' health bound); beyond it an episode's simulation has failed.
+    """
+    from trtm_bench.gap.forward import STRAIN_BOUND
     from trtm_bench.gap.extend import write_extension
     from trtm_bench.gap.measured import load_measured
 
@@ -25,7 +30,8 @@ def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | No
         from trtm_bench.gap.report import write_paired_report
 
         analysis = PairedAnalysis(measured, grid_n=grid_n, alpha=alpha, seed=seed, causes=causes, device=device,
-                                  max_causes=max_causes, progress=progress)
+                                  max_causes=max_causes, progress=progress,
+                                  strain_bound=STRAIN_BOUND if strain_bound is None else strain_bound)
         result = analysis.run()
         paths = write_extension(out, result.extended, result.named, result.depth_sigma_m)
         return write_paired_report(out, analysis, result, source, paths)
@@ -42,25 +48,42 @@ def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | No
 def cmd_gap(args: argparse.Namespace) -> int:
     data = run_gap(args.measured, args.out, causes=[c for c in args.causes.split(",") if c] if args.causes else None,
                    seed=args.seed, alpha=args.alpha, grid_n=args.grid_n, n_sim=args.n_sim, image_px=args.image_px,
-                   device=args.device, max_causes=args.max_causes)
+                   device=args.device, max_causes=args.max_causes, strain_bound=args.strain_bound)
     named = ", ".join(data["named_causes"]) or "none"
-    print(f"{args.out}/gap.md: named causes: {named}")
+    verdict = {True: "; the model still does not fit the measurements down to their noise (unexplained)",
+               False: "; the model fits the measurements down to their noise"}.get(data.get("unexplained"), "")
+    print(f"{args.out}/gap.md: named causes: {named}{verdict}")
     return 0
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < 10:  # NaN too
+        raise argparse.ArgumentTypeError(f"expected a strain fraction 0 < x < 10, got {text!r}")
+    return value
 
 
 def register(sub: Any) -> None:
     """Add the `gap` verb to the trtm-bench subparsers."""
-    p = sub.add_parser("gap", help="measured vs simulated: residuals, named causes, fitted extension, gain")
+    p = sub.add_parser("gap", help="measured vs simulated: residuals, named causes, fitted extension, gain, "
+                                   "and what the model cannot explain",
+                       epilog="example: trtm-bench gap --measured data/measured/rig --out reports/gap")
     p.add_argument("--measured", required=True, help="a measured folder (docs/measured_format.md)")
     p.add_argument("--out", required=True, help="folder for gap.md, gap.json, figures and the extension files")
-    p.add_argument("--causes", default="", help="comma-separated candidate causes (default: all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level")
-    p.add_argument("--grid-n", type=int, default=7, help="grid values per simulated cause")
-    p.add_argument("--n-sim", type=int, default=24, help="simulated episodes per model (unpaired)")
-    p.add_argument("--image-px", type=int, default=180, help="analysis image side, px (unpaired)")
-    p.add_argument("--max-causes", type=int, default=3)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--causes", default="", help="comma-separated candidate causes (default: all ten)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the episode split and the bootstraps (default: 0)")
+    p.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level (default: 0.05)")
+    p.add_argument("--grid-n", type=int, default=7, help="grid values per simulated cause (default: 7)")
+    p.add_argument("--n-sim", type=int, default=24, help="simulated episodes per model, unpaired (default: 24)")
+    p.add_argument("--image-px", type=int, default=180, help="analysis image side, px, unpaired (default: 180)")
+    p.add_argument("--max-causes", type=int, default=3, help="most causes named (default: 3)")
+    p.add_argument("--strain-bound", type=_fraction, default=None, metavar="FRACTION",
+                   help="largest structural edge strain of a sound simulated cloth, paired (default: 0.25, the "
+                        "tiers' health bound); a simulation beyond it has failed and no fit rests on it")
+    p.add_argument("--device", default="cpu", help="simulator device (default: cpu)")
     p.set_defaults(func=cmd_gap)
 
 

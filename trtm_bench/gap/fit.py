@@ -54,6 +54,7 @@ from tqdm import tqdm
 
 from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
+from trtm_bench.gap.adequacy import assess, depth_whiteness, ensemble
 from trtm_bench.gap.causes import Cause, current_values, make_causes
 from trtm_bench.gap.forward import (
     STRAIN_BOUND,
@@ -151,6 +152,7 @@ class CauseFit:
     named: bool = False
     simulated: bool = True  # held-out gains from a simulation of the fit (else from the screening surrogate)
     failures: FailureTally = field(default_factory=FailureTally)
+    refused: str = ""  # why a cause with a significant gain was still not significant ("": it was not refused)
 
     @property
     def fittable(self) -> bool:
@@ -170,7 +172,8 @@ class CauseFit:
                 "heldout_gain_interval": _finite_or_none([self.gain_low, self.gain_high]),
                 "significant": self.significant,
                 "named": self.named, "heldout_gain_from": "simulation" if self.simulated else "screening surrogate",
-                "fittable": self.fittable, "simulation_failures": self.failures.to_dict()}
+                "fittable": self.fittable, "simulation_failures": self.failures.to_dict(),
+                **({"refused": self.refused} if self.refused else {})}
 
 
 @dataclass
@@ -189,6 +192,13 @@ class GapResult:
     keypoint_sigma_m: float
     errors: dict[str, dict[str, float]] = field(default_factory=dict)
     extras: dict[str, Any] = field(default_factory=dict)
+    # goodness of fit of the extended model and the episodes' sensitivity (`gap.adequacy.assess`)
+    adequacy: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def unexplained(self) -> bool | None:
+        """The extended model does not fit the held-out measurements down to their noise (None: not assessed)."""
+        return self.adequacy.get("unexplained") if self.adequacy else None
 
     def fits(self, name: str) -> list[CauseFit]:
         return [f for r in self.rounds for f in r if f.name == name]
@@ -301,6 +311,7 @@ class PairedAnalysis:
         self.grid_n, self.fine_n, self.alpha = int(grid_n), int(fine_n), float(alpha)
         self.max_causes, self.n_boot = int(max_causes), int(n_boot)
         self.rng = np.random.default_rng(seed)
+        self.seed = int(seed)
         self.progress = progress
         self.refine_steps = int(refine_steps)
         self.regrid_n = int(regrid_n)
@@ -611,6 +622,14 @@ class PairedAnalysis:
                     train_gain = float(np.sum(ref_train - self.score_train.nll(cur_train, spec, h_train)))
                 fits.append(self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed,
                                             tally))
+                if not cause.changes_prediction and fits[-1].significant:
+                    # a variance-only cause claims i.i.d. noise: a structured residual is something else
+                    white = depth_whiteness(self.score_train, h_train, current)
+                    if white["structured"]:
+                        fits[-1].significant = False
+                        fits[-1].refused = (f"the extra depth variance is spatially structured (training residual's "
+                                            f"lag-1 correlation {white['lag1_correlation']:.2f}, p = "
+                                            f"{white['p_value']:.2g}): not i.i.d. sensor noise")
             # A mean misfit always also looks like extra noise, so a variance-only cause (which changes no
             # prediction) is named only when no cause that changes the prediction is significant.
             best = max((f for f in fits if f.significant and self.library[f.name].changes_prediction),
@@ -658,7 +677,17 @@ class PairedAnalysis:
         result.extras["gain_interval"] = {"bootstrap_resamples": self.n_boot, "resampled": "held-out episodes",
                                           "confidence": "1 - 2 alpha / m, m the causes tried in the round"}
         result.errors = {"baseline": self.errors(self.base), "extended": self.errors(current)}
+        result.adequacy = self.adequacy(current)
         return result
+
+    def adequacy(self, spec: ModelSpec) -> dict[str, Any]:
+        """Goodness of fit of `spec` on the held-out episodes against the measurement noise, with each
+        episode's sensitivity from a seeded ensemble around it (`gap.adequacy`)."""
+        rng = np.random.default_rng([self.seed, 29])  # a stream of its own: the fit's draws stay as they were
+        pred = self.sim_test.run(spec)
+        members = [self.sim_test.run(m) for m in ensemble(spec, rng)]
+        return assess(self.score_test, spec, pred, members, self.sim_test.episode_ids, self.measured.depth_sigma_m,
+                      self.measured.keypoint_sigma_m)
 
     def _cause_fit(self, cause: Cause, round_: int, values: tuple, lo: tuple, hi: tuple, train_gain: float,
                    gains: np.ndarray, level: float, confirmed: bool, tally: FailureTally) -> CauseFit:

@@ -213,6 +213,113 @@ def _binned(ax, x: np.ndarray, y: np.ndarray, color: str, label: str, bins: int 
     ax.plot(centres, means, ls, marker=".", color=color, label=label)
 
 
+def _adequacy_figure(adequacy: dict[str, Any], image: np.ndarray, has: np.ndarray) -> bytes:
+    """Where the extended model's unexplained residual sits: the mean held-out depth residual image,
+    its profile from the cloth's edge, and every episode's residual against noise and sensitivity."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
+    shown = np.where(has, image * 1000, np.nan)
+    lim = float(np.nanmax(np.abs(shown))) if has.any() else 1.0
+    im = axes[0].imshow(shown, cmap="RdBu_r", vmin=-lim, vmax=lim)
+    fig.colorbar(im, ax=axes[0], label="mm")
+    w = adequacy.get("where") or {}
+    axes[0].set_title(f"mean held-out depth residual ({w.get('pattern', 'no depth')})", fontsize=10)
+    prof = w.get("edge_profile") or []
+    if prof:
+        axes[1].plot([p["pixels_from_edge"] for p in prof], [p["mean_abs_residual_m"] * 1000 for p in prof], "o-")
+    noise = (adequacy.get("noise") or {}).get("depth_sigma_m")
+    if noise:
+        axes[1].axhline(noise * 1000 * math.sqrt(2 / math.pi), color="grey", ls="--", label="noise (mean |N(0, σ)|)")
+        axes[1].legend(fontsize=8)
+    axes[1].set_xlabel("pixels from the cloth's edge"); axes[1].set_ylabel("mean |depth residual| (mm)")
+    axes[1].set_title("depth residual from the edge inwards", fontsize=10)
+    eps = [e for e in adequacy.get("episodes", []) if not e.get("failed")]
+    x = np.arange(len(eps))
+    for k, (o, color) in enumerate((("depth", "tab:blue"), ("keypoints", "tab:orange"), ("tracks", "tab:green"))):
+        vals = [e[o]["ratio"] if e[o].get("values") else np.nan for e in eps]
+        axes[2].bar(x + (k - 1) * 0.27, vals, 0.27, color=color, label=o,
+                    hatch=None, edgecolor=["black" if e.get("chaotic") else color for e in eps])
+    axes[2].axhline(adequacy.get("material_ratio", 1.1), color="red", ls="--", lw=1, label="material ratio")
+    axes[2].set_yscale("log")
+    axes[2].set_xticks(x, [e["episode"] for e in eps], rotation=90, fontsize=7)
+    axes[2].set_ylabel("rms residual / sqrt(noise² + spread²)")
+    axes[2].set_title("held-out episodes (black edge: chaotic)", fontsize=10)
+    axes[2].legend(fontsize=7)
+    fig.tight_layout()
+    out = _fig_bytes(fig); plt.close(fig)
+    return out
+
+
+def _adequacy_lines(adequacy: dict[str, Any]) -> list[str]:
+    """The goodness-of-fit section of gap.md: verdict, per observable, where, which episodes, chaotic ones."""
+    if not adequacy:
+        return []
+    src = adequacy["noise"]["source"]
+    d_sigma, k_sigma = adequacy["noise"]["depth_sigma_m"], adequacy["noise"]["keypoint_sigma_m"]
+    lines = ["", "## What the model cannot explain", "",
+             f"Goodness of fit of the extended model on the held-out episodes: residuals standardised by the "
+             f"measurement noise (depth {_mm(d_sigma)} mm, {src['depth']}; keypoints {_mm(k_sigma)} mm, "
+             f"{src['keypoints']}) and by each value's sensitivity (the spread of {adequacy['ensemble']['size']} "
+             f"copies of the model with every physical parameter perturbed by "
+             f"{100 * adequacy['ensemble']['relative_spread']:g} %), chi-square test at alpha = {adequacy['alpha']}; "
+             f"an observable is unexplained when the test rejects and its rms ratio exceeds "
+             f"{adequacy['material_ratio']}.", ""]
+    if adequacy["unexplained"]:
+        lines.append(f"**Unexplained: yes.** The model does not fit "
+                     f"{', '.join(adequacy['unexplained_observables'])} down to the noise.")
+    else:
+        lines.append("**Unexplained: no.** Every tested observable fits down to its noise and sensitivity.")
+    lines += ["", "| observable | values | rms residual (mm) | noise (mm) | spread (mm) | ratio | chi² p-value | unexplained |",
+              "|---|---|---|---|---|---|---|---|"]
+    for o, r in adequacy["observables"].items():
+        if not r.get("values"):
+            lines.append(f"| {o} | 0 | - | - | - | - | - | not tested |")
+            continue
+        lines.append(f"| {o} | {r['values']} | {_mm(r['residual_rms_m'])} | {_mm(r['noise_rms_m'])} | "
+                     f"{_mm(r['spread_rms_m'])} | {r['ratio']:.2f} | {r['p_value']:.2g} | {r['rejects']} |")
+    w = adequacy.get("where")
+    if adequacy["unexplained"] and w and "depth" in adequacy["unexplained_observables"]:
+        shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in w["shares"].items())
+        per = w.get("periodic") or {}
+        fringe = (f"; strongest spatial frequency: period {per['period_px']:.1f} px at {per['direction_deg']:.0f} "
+                  f"degrees, {100 * per['power_share']:.0f} % of its power" if w["pattern"] == "periodic" else "")
+        lines += ["", f"Where the depth residual sits: {w['pattern_words']} (share of the mean residual image "
+                      f"{shares}; mean {_mm(w['mean_residual_m'])} mm, rms {_mm(w['mean_residual_rms_m'])} mm{fringe})."]
+    held = [e for e in adequacy["episodes"] if e.get("holds_unexplained")]
+    if held:
+        lines += ["", "Episodes holding the unexplained part (their own test rejects, Bonferroni over episodes "
+                      "and observables): " + ", ".join(f"{e['episode']} ({', '.join(e['holds_unexplained'])})"
+                                                       for e in held) + "."]
+    chaotic = adequacy.get("chaotic_episodes") or []
+    lines += ["", "Chaotic episodes (their sensitivity exceeds the measurement noise, so their residuals say little "
+                  "about the model): " + (", ".join(chaotic) if chaotic else "none") + "."]
+    if adequacy.get("failed_episodes"):
+        lines.append(f"Not tested (a simulation of the model or an ensemble member failed): "
+                     f"{', '.join(adequacy['failed_episodes'])}.")
+    lines += ["", "| held-out episode | depth rms / noise / spread (mm) | depth ratio | keypoint rms / spread (mm) | "
+                  "keypoint ratio | track ratio | chaotic | unexplained |", "|---|---|---|---|---|---|---|---|"]
+    for e in adequacy["episodes"]:
+        if e.get("failed"):
+            lines.append(f"| {e['episode']} | failed | - | - | - | - | - | - |")
+            continue
+        d, k, t = e["depth"], e["keypoints"], e["tracks"]
+        dd = (f"{_mm(d['residual_rms_m'])} / {_mm(d['noise_rms_m'])} / {_mm(d['spread_rms_m'])}" if d.get("values")
+              else "-")
+        kk = f"{_mm(k['residual_rms_m'])} / {_mm(k['spread_rms_m'])}" if k.get("values") else "-"
+        lines.append(f"| {e['episode']} | {dd} | {_ratio(d)} | {kk} | {_ratio(k)} | {_ratio(t)} | {e['chaotic']} | "
+                     f"{', '.join(e['holds_unexplained']) or '-'} |")
+    lines += ["", "![unexplained](gap_unexplained.png)"]
+    return lines
+
+
+def _mm(v: float | None) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v * 1000:.3g}"
+
+
+def _ratio(r: dict[str, Any]) -> str:
+    return f"{r['ratio']:.2f}" if r.get("values") else "-"
+
+
 def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapResult, source: str,
                         extension_paths: dict[str, Path]) -> dict[str, Any]:
     """Write gap.md, gap.json and the figures of a paired analysis; returns the JSON content."""
@@ -225,8 +332,14 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
     atomic_write_bytes(out / "gap_residuals.png", _paired_residual_figure(analysis, result))
     summary = failure_summary(result)
     refits = (result.extras.get("parameter_interval") or {}).get("bootstrap_refits", "?")
+    adequacy = {k: v for k, v in result.adequacy.items() if not k.startswith("_")}
+    figures = ["gap_ranking.png", "gap_residuals.png"]
+    if "_mean_residual_image" in result.adequacy:
+        atomic_write_bytes(out / "gap_unexplained.png", _adequacy_figure(adequacy, *result.adequacy["_mean_residual_image"]))
+        figures.append("gap_unexplained.png")
     data = {
         "kind": "paired", "measured": source, "episodes": {"train": len(result.train), "test": len(result.test)},
+        "unexplained": result.unexplained, "goodness_of_fit": adequacy,
         "alpha": result.alpha, "noise": {"depth_sigma_m": result.depth_sigma_m, "keypoint_sigma_m": result.keypoint_sigma_m},
         "named_causes": result.named,
         "fitted": {n: result.named_fit(n).to_dict()["parameters"] for n in result.named},
@@ -239,7 +352,7 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
         "dropped_in_backward_pass": result.extras.get("dropped_in_backward_pass", []),
         "backward_pass": result.extras.get("backward_pass", []),
         "extension": {k: str(v) for k, v in extension_paths.items()},
-        "figures": ["gap_ranking.png", "gap_residuals.png"],
+        "figures": figures,
     }
     atomic_write_json(out / "gap.json", data)
     b, e = result.errors["baseline"], result.errors["extended"]
@@ -261,8 +374,18 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
                          f"{_parameters(f, refits)}; held-out gain {f.gain:.1f} nats/episode "
                          f"[{f.gain_low:.1f}, {f.gain_high:.1f}] ({_gain_confidence(result, f)} interval) "
                          f"in round {f.round}.")
+    elif result.unexplained:
+        lines.append("- No candidate cause of the library explains the gap (no held-out gain is significant), yet "
+                     "the model does not fit the measurements down to their noise: an effect outside the library "
+                     "(see What the model cannot explain).")
+    elif result.unexplained is False:
+        lines.append("- No gap: no candidate cause has a significant held-out gain, and the un-extended model fits "
+                     "the held-out measurements down to their noise.")
     else:
         lines.append("- No candidate cause explains the gap: no held-out gain is significant.")
+    if result.named and result.unexplained:
+        lines.append("- The extended model still does not fit the measurements down to their noise: part of the gap "
+                     "is unexplained (see What the model cannot explain).")
     checks = {c["cause"]: c for c in result.extras.get("backward_pass") or []}
     for n in result.extras.get("dropped_in_backward_pass") or []:
         f = next((f for fits in result.rounds for f in fits if f.name == n and f.significant), None)
@@ -298,6 +421,10 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
             lines.append(f"| {f.name} | {vals} | {f.gain:.2f} | [{f.gain_low:.2f}, {f.gain_high:.2f}] | "
                          f"{'simulation' if f.simulated else 'screen'} | {f.significant} | {f.named} | {tally[0]} "
                          f"| {tally[1]} |")
+        for f in fits:
+            if f.refused:
+                lines.append(f"\n**{f.name}** was not significant although its gain interval is above 0: {f.refused}.")
+    lines += _adequacy_lines(adequacy)
     lines += _backward_lines(result)
     lines += _failure_lines(result, summary)
     lines += ["", "## What was changed", "",
