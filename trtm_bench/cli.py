@@ -90,9 +90,20 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_generate(args: argparse.Namespace) -> int:
+    from trtm_bench.cloth.params import DEFAULT_CLOTH_MODEL
+    from trtm_bench.cloth.tiers import DEFAULT_TIER_RANGES
+    from trtm_bench.errors import InputError
+
+    baseline = None
+    if args.baseline != "none":
+        parts = args.baseline.split(":")
+        if len(parts) != 2:
+            raise InputError(f"--baseline: expected MODEL:RANGES (e.g. symmetric:paper) or none, got {args.baseline!r}")
+        baseline = (parts[0], parts[1])
     return _bench(args, "generate", batch=args.batch, samples=args.samples, image_size=args.image_size,
                   device=args.device, breakdown=args.breakdown, one_lane=not args.no_one_lane,
-                  profile_batches=not args.no_profile_batches)
+                  profile_batches=not args.no_profile_batches, model=args.cloth_model or DEFAULT_CLOTH_MODEL,
+                  ranges=args.tier_ranges or DEFAULT_TIER_RANGES, baseline=baseline)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -302,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="skip the same tiers run one cloth per lane (the lanes' speed-up)")
     b_gen.add_argument("--no-profile-batches", action="store_true",
                        help="project every profile from --batch, without measuring larger profile batches at their own")
+    b_gen.add_argument("--cloth-model", default=None, metavar="NAME",
+                       help="named cloth model measured (default: generate's, blender_fit)")
+    b_gen.add_argument("--tier-ranges", default=None, metavar="NAME",
+                       help="named tier ranges measured (default: generate's, blender_fit)")
+    b_gen.add_argument("--baseline", default="symmetric:paper", metavar="MODEL:RANGES",
+                       help="cloth model and tier ranges also measured in the same run, on the same seeds, for the "
+                            "cost ratio (default: symmetric:paper, the model before the calibration; 'none' to skip)")
     b_gen.set_defaults(func=cmd_bench_generate)
     b_mod = bench_sub.add_parser("model", help="reconstruction ms per image and training samples/s")
     b_mod.add_argument("--json", help="write the full report here")
