@@ -134,13 +134,13 @@ class ClothParams:
 # blender_fit: towards the authors' Blender samples (reports/calibration/), levers chosen on the fit half
 #   of their 60 test meshes (`gap.calibration.split_halves(60, seed=0)`), the held-out half reported
 #   apart: a cloth 4.3 % smaller at rest (their fit half's median edge is 4.27 % short of the template),
-#   bending x0.1, table friction 1.0, thickness 7 mm (with the blender_fit action ranges of
+#   bending x0.1, table friction 1.0, thickness 6 mm (with the blender_fit action ranges of
 #   `cloth.tiers.TIER_RANGES`). It brings coverage, heights, layers and bending towards theirs, not
 #   their spread of edge lengths (their 10th percentile is 22 % short, ours 4.5 %).
 CLOTH_MODELS: dict[str, ClothParams] = {
     "symmetric": ClothParams(),
     "blender_fit": ClothParams(bend_rigidity_warp=4.0e-6, bend_rigidity_weft=4.0e-6, friction=1.0, rest_scale=0.957,
-                               thickness=0.007),
+                               thickness=0.006),
 }
 # What `trtm-bench generate` and the pipeline simulate unless told otherwise.
 DEFAULT_CLOTH_MODEL = "blender_fit"
