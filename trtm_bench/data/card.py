@@ -164,12 +164,14 @@ What this says about our set against theirs:
 - Models trained on our set meet a harder, differently shaped distribution on the Blender samples:
   the `cpu`-profile model's mean vertex error is 10.9 mm on our test split and 17.9 mm on them (README).
 
-A second cloth model, `blender_fit` (`trtm-bench generate --cloth-model blender_fit`, params
-`generate.cloth_model`; levers chosen on one seeded half of the Blender samples), brings coverage, heights,
-layers and bending towards theirs: against the other half, on 32 seeds a tier, coverage 0.514 (ours by
-default 0.674, theirs 0.421), top 44.3 mm (33.1, 53.3), mean height 11.7 mm (7.3, 13.4); its median edge
-is 4.2 % short like theirs, but not their spread of short edges (`reports/calibration/models/`, README
-"Calibration"). The default stays the model above until a retrained network shows the gain.
+The table above is the model every set before the calibration used (`--cloth-model symmetric
+--tier-ranges paper`). The default now is the calibrated model: the cloth model `blender_fit` with the
+tier ranges `blender_fit` (params `generate.cloth_model`, `generate.tier_ranges`; levers and values
+chosen on one seeded half of the Blender samples). Against the other half, on 32 seeds a tier: coverage
+0.443 (before 0.674, theirs 0.421), top 54.7 mm (33.1, 53.3), mean height 14.6 mm (7.3, 13.4), most
+layers 4.04 (2.57, 4.37); its median edge is 4.2 % short like theirs, but not their spread of short
+edges (10th percentile -4.6 % against -22.5 %), so the energy test of all statistics still rejects
+(`reports/calibration/models/`, README "Calibration").
 """
 
 _CITATION = f"""## Citation

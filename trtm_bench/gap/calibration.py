@@ -69,6 +69,8 @@ STATISTICS = {
     "bend_mean_deg": "mean dihedral angle between neighbouring triangles, deg",
     "bend_p90_deg": "90th percentile dihedral angle between neighbouring triangles, deg",
 }
+# The statistics of the cloth's shape, without its edge lengths (the `strain_*` ones).
+SHAPE_STATISTICS = tuple(name for name in STATISTICS if not name.startswith("strain_"))
 N_PERMUTATIONS = 2000
 # Top-view sampling: 0.5 mm samples, 4 x 4 to a 2 mm cell, offset by fractions of a sample that no
 # lattice line of the template (side or diagonal) passes through.
@@ -424,8 +426,10 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
         "n_perm": n_perm, "n_boot": n_boot,
         "halves": {h: idx.tolist() for h, idx in halves.items()},
         "target_halves_energy": energy_test(target_stats[held], target_stats[fit], n_perm, seed).to_dict(),
+        "shape_statistics": list(SHAPE_STATISTICS),
         "values": {target_name: {name: target_stats[:, j].tolist() for j, name in enumerate(STATISTICS)}},
         "sets": {}}
+    shape = [j for j, name in enumerate(STATISTICS) if name in SHAPE_STATISTICS]
     for k, (name, vertices) in enumerate(simulated.items()):
         if name == target_name:
             raise ValueError(f"simulated: set name {name!r} is the target's")
@@ -437,7 +441,9 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
             entry["halves"][h] = {
                 "n_target": len(idx),
                 "statistics": [c.to_dict() for c in compare_statistics(stats, target_stats[idx], n_boot, sub_seed)],
-                "energy": energy_test(stats, target_stats[idx], n_perm, sub_seed).to_dict()}
+                "energy": energy_test(stats, target_stats[idx], n_perm, sub_seed).to_dict(),
+                # the same test without the edge-strain statistics: what is left of the gap besides edge lengths
+                "energy_shape": energy_test(stats[:, shape], target_stats[idx][:, shape], n_perm, sub_seed).to_dict()}
         result["sets"][name] = entry
     return result
 

@@ -69,15 +69,20 @@ def calibration_markdown(result: dict[str, Any]) -> str:
               "## Energy test of the statistic vectors", "",
               f"Energy distance of the per-cloth vectors of all {len(STATISTICS)} statistics, each divided by its sd "
               f"over the target half; permutation p-value ({result['n_perm']} seeded relabellings).", "",
-              "| set | n | target half | n target | energy distance | p |", "|---|---|---|---|---|---|"]
+              "The last two columns repeat the test without the edge-strain statistics "
+              f"({', '.join(result.get('shape_statistics') or [])}): the shape of the cloths apart from their "
+              "edge lengths.", "",
+              "| set | n | target half | n target | energy distance | p | without edge strains | p |",
+              "|---|---|---|---|---|---|---|---|"]
     ref = result["target_halves_energy"]
     lines.append(f"| {target} held-out half (reference) | {ref['n_a']} | fit | {ref['n_b']} | "
-                 f"{_num(ref['distance'])} | {_p(ref['p_value'])} |")
+                 f"{_num(ref['distance'])} | {_p(ref['p_value'])} | - | - |")
     for name, entry in result["sets"].items():
         for half in HALVES:
             e = entry["halves"][half]["energy"]
+            es = entry["halves"][half].get("energy_shape") or {}
             lines.append(f"| {name} | {entry['n']} | {half} | {e['n_b']} | {_num(e['distance'])} | "
-                         f"{_p(e['p_value'])} |")
+                         f"{_p(e['p_value'])} | {_num(es.get('distance'))} | {_p(es.get('p_value'))} |")
     for name, entry in result["sets"].items():
         lines += ["", f"## {name} ({entry['n']} cloths)", "",
                   "| statistic | simulated | target fit | diff (fit) | p fit | target held | diff (held) | p held |",
