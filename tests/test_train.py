@@ -95,11 +95,14 @@ def test_noise_touches_only_cloth_pixels(tiny_set):
 
 
 def test_two_processes_under_torchrun_train_as_one(tiny_set, tmp_path):
-    """DDP over two CPU processes (gloo) on the same global batches gives the same losses and weights.
+    """DDP over two CPU processes (gloo) on the same global batch gives the same losses and weights.
 
-    One epoch of two global batches: the second step's loss and the validation after it check the
-    averaged gradients and the shared batch-norm statistics. (Over many Adam steps float rounding in
-    near-zero gradients grows, so longer runs agree only loosely.)"""
+    One step on one global batch of 8 (4 a process): its training loss checks the shared batch-norm
+    statistics, the weights and the validation after it the averaged gradients. (Adam's first step
+    moves a weight by about lr * sign(gradient), so the few weights whose gradient is at rounding
+    level step either way; a second step amplifies those by how much depends on the images: on the
+    8-bit network input, two steps of 4 left 34 weights apart after the first step and 15k after the
+    second, one step of 8 leaves 2.)"""
     import os
     import subprocess
     import sys
@@ -107,7 +110,7 @@ def test_two_processes_under_torchrun_train_as_one(tiny_set, tmp_path):
 
     import torch
 
-    args = ["train", "--data", str(tiny_set), "--model", "tiny", "--epochs", "1", "--batch", "4",
+    args = ["train", "--data", str(tiny_set), "--model", "tiny", "--epochs", "1", "--batch", "8",
             "--lr", "3e-3"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     one, two = tmp_path / "one", tmp_path / "two"

@@ -73,6 +73,7 @@ from trtm_bench.cloth.templates import (
     get_template,
 )
 from trtm_bench.data import schema
+from trtm_bench.data.images import read_depth_u8, read_rgb
 from trtm_bench.data.shards import DataError
 from trtm_bench.io import atomic_write_json
 from trtm_bench.render.depth import BACKGROUND, DepthEncoding
@@ -688,23 +689,9 @@ def read_labels(path: str | Path, fmt: str, by_order: bool = False) -> tuple[lis
 
 
 # --- images, lifting -------------------------------------------------------------------------------
-def _read_rgb(path: Path) -> np.ndarray:
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            return np.array(im.convert("RGB"))
-    except Exception as exc:  # PIL raises many kinds on broken files
-        raise DataError(f"{path}: not a readable PNG ({exc})") from exc
-
-
 def read_depth(path: str | Path) -> np.ndarray:
     """A release depth PNG as `[H, W]` uint8 (three equal channels required; background 255)."""
-    path = Path(path)
-    rgb = _read_rgb(path)
-    if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
-        raise DataError(f"{path}: depth channels differ, expected three equal channels")
-    return np.ascontiguousarray(rgb[..., 0])
+    return read_depth_u8(path)
 
 
 def real_registration(template: ClothTemplate, image_px: int,
@@ -814,7 +801,7 @@ def check_labels(raw: Sequence[RawLabel], images_dir: str | Path, template: Clot
                                  f"{index:06d}.real_color.png")
             try:
                 depth = read_depth(files["depth"])
-                color = _read_rgb(files["color"])
+                color = read_rgb(files["color"])
             except DataError as exc:
                 raise LabelError(label.file, label.image, "image file", str(exc)) from exc
             h, w = depth.shape
@@ -1027,7 +1014,7 @@ class RealLabels:
         keypoints_uv `[9, 2]`, keypoints_xyz `[9, 3]` m, keypoints_visible `[9]` (numpy arrays)."""
         depth = read_depth(self.depth_paths[i])
         return {schema.DEPTH_U8: depth, schema.SILHOUETTE: depth != BACKGROUND,
-                "color": _read_rgb(self.color_paths[i]), schema.SAMPLE_INDEX: int(self.indices[i]),
+                "color": read_rgb(self.color_paths[i]), schema.SAMPLE_INDEX: int(self.indices[i]),
                 "cloth": self.cloth, KEYPOINTS_UV: self.keypoints_uv[i], schema.KEYPOINTS_XYZ: self.keypoints_xyz[i],
                 schema.KEYPOINTS_VISIBLE: self.visible[i]}
 

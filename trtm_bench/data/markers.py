@@ -275,7 +275,8 @@ def propose_labels(images_dir: str | Path, out_file: str | Path, cloth: str, pro
     """
     from tqdm import tqdm
 
-    from trtm_bench.data.labels import _index_images, _read_rgb
+    from trtm_bench.data.images import read_rgb
+    from trtm_bench.data.labels import _index_images
 
     images_dir = Path(images_dir)
     available = _index_images(images_dir)
@@ -284,7 +285,7 @@ def propose_labels(images_dir: str | Path, out_file: str | Path, cloth: str, pro
         raise FileNotFoundError(f"{images_dir}: no {{:06d}}.real_color.png + real_depth.png pairs")
     proposals = []
     for i in tqdm(indices, desc=f"markers {cloth}", unit="image", disable=not progress):
-        color = _read_rgb(available[i]["color"])
+        color = read_rgb(available[i]["color"])
         depth = read_depth(available[i]["depth"])
         if color.shape[:2] != depth.shape:
             raise ValueError(f"{available[i]['color']}: {color.shape[1]}x{color.shape[0]}, but the depth image "

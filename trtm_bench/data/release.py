@@ -2,7 +2,9 @@
 
 Files per sample (the release README): `simu_depth.png` (552x552) with `simu_mesh.txt` (441 rows of
 x y z in template units), or `real_depth.png` + `real_color.png` (720x720). Depth PNGs carry three
-equal channels; like the authors' loader, every image is resized to one size (720 by default).
+equal channels. Images are read and resized with OpenCV as the authors' loader reads them
+(`data.images`): every image to one size (720 by default), and, where `input_size` is given, the
+network's input by their order of operations (native -> 720 -> input side, 8-bit, / 255).
 Meshes are converted to metres here through `render.registration`, the toolkit's one conversion.
 """
 
@@ -18,31 +20,15 @@ from torch.utils.data import Dataset
 
 from trtm_bench.cloth.templates import TEMPLATES, get_template
 from trtm_bench.data import schema
+from trtm_bench.data.images import AUTHORS_LOAD_PX, network_input, read_depth_u8, read_rgb, resize_linear
 from trtm_bench.data.shards import DataError
 from trtm_bench.render.registration import template_units_to_metres
 
 KINDS = ("simu", "real")
-COLOR = "color"                  # [H, W, 3] uint8 (real only)
+COLOR = "color"                  # [H, W, 3] uint8, RGB (real only)
+INPUT = "input"                  # [1, S, S] float32, the network's input (with `input_size`)
 NATIVE_SIZE = {"simu": 552, "real": 720}
 _NAME = re.compile(r"^(\d{6})\.(simu|real)_depth\.png$")
-
-
-def _read_png(path: Path) -> np.ndarray:
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            return np.array(im.convert("RGB"))
-    except Exception as exc:  # PIL raises many kinds on broken files
-        raise DataError(f"{path}: not a readable PNG ({exc})") from exc
-
-
-def _resize(image: np.ndarray, size: int) -> np.ndarray:
-    from PIL import Image
-
-    if image.shape[0] == size and image.shape[1] == size:
-        return image
-    return np.array(Image.fromarray(image).resize((size, size), Image.BILINEAR))
 
 
 def read_mesh(path: str | Path, n_vertices: int = 441) -> np.ndarray:
@@ -65,11 +51,13 @@ class ReleaseDataset(Dataset):
 
     Samples are dicts: `depth_u8` `[S, S]` uint8 (background 255), `silhouette` `[S, S]` bool, and
     `vertices` `[441, 3]` metres (image-centred frame, z up; simu only) or `color` `[S, S, 3]` uint8
-    (real only), plus `sample_index` and `cloth`.
+    RGB (real only), plus `sample_index` and `cloth`; with `input_size`, also `input` `[1, I, I]`
+    float32, the network's input made from the file's own pixels as the authors make it (resized to
+    720, then to `input_size`, / 255), whatever `image_size` is.
     """
 
     def __init__(self, root: str | Path, cloth: str = "template_square", kind: str = "simu",
-                 split: str = "test", image_size: int = 720) -> None:
+                 split: str = "test", image_size: int = AUTHORS_LOAD_PX, input_size: int | None = None) -> None:
         if kind not in KINDS:
             raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
         if cloth not in TEMPLATES:
@@ -78,6 +66,7 @@ class ReleaseDataset(Dataset):
         if not self.folder.is_dir():
             raise DataError(f"{self.folder}: no such folder (expected <root>/<cloth>/{kind}/{split})")
         self.cloth, self.kind, self.image_size = cloth, kind, int(image_size)
+        self.input_size = None if input_size is None else int(input_size)
         self.template = get_template("template_square") if kind == "simu" else get_template(cloth)
         self.indices = sorted(int(m.group(1)) for p in self.folder.iterdir()
                               if (m := _NAME.match(p.name)) and m.group(2) == kind)
@@ -93,29 +82,31 @@ class ReleaseDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, Any]:
         index = self.indices[i]
         path = self._path(index, "depth.png")
-        rgb = _read_png(path)
+        native_depth = read_depth_u8(path)
         native = NATIVE_SIZE[self.kind]
-        if rgb.shape[:2] != (native, native):
-            raise DataError(f"{path}: image is {rgb.shape[1]}x{rgb.shape[0]}, expected {native}x{native}")
-        if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
-            raise DataError(f"{path}: depth channels differ, expected three equal channels")
-        depth = _resize(np.ascontiguousarray(rgb[..., 0]), self.image_size)
+        if native_depth.shape != (native, native):
+            raise DataError(f"{path}: image is {native_depth.shape[1]}x{native_depth.shape[0]}, "
+                            f"expected {native}x{native}")
+        depth = resize_linear(native_depth, self.image_size)
         out: dict[str, Any] = {schema.DEPTH_U8: torch.from_numpy(np.ascontiguousarray(depth)),
                                schema.SILHOUETTE: torch.from_numpy(depth != 255),
                                schema.SAMPLE_INDEX: index, "cloth": self.cloth}
+        if self.input_size is not None:
+            out[INPUT] = network_input(native_depth[None], self.input_size, load_px=AUTHORS_LOAD_PX)[0]
         if self.kind == "simu":
             mesh = read_mesh(self._path(index, "mesh.txt"), self.template.n_vertices)
             out[schema.VERTICES] = torch.from_numpy(template_units_to_metres(mesh, self.template))
         else:
             cpath = self._path(index, "color.png")
-            color = _read_png(cpath)
+            color = read_rgb(cpath)
             if color.shape[:2] != (native, native):
                 raise DataError(f"{cpath}: image is {color.shape[1]}x{color.shape[0]}, expected {native}x{native}")
-            out[COLOR] = torch.from_numpy(np.ascontiguousarray(_resize(color, self.image_size)))
+            out[COLOR] = torch.from_numpy(np.ascontiguousarray(resize_linear(color, self.image_size)))
         return out
 
 
 def load_trtm_release(root: str | Path, cloth: str = "template_square", kind: str = "simu",
-                      split: str = "test", image_size: int = 720) -> ReleaseDataset:
+                      split: str = "test", image_size: int = AUTHORS_LOAD_PX,
+                      input_size: int | None = None) -> ReleaseDataset:
     """The authors' published samples of one cloth as a PyTorch Dataset (see `ReleaseDataset`)."""
-    return ReleaseDataset(root, cloth, kind, split, image_size)
+    return ReleaseDataset(root, cloth, kind, split, image_size, input_size)

@@ -71,12 +71,12 @@ def _model_from(checkpoint: Path) -> tuple[TemplateGNN, GNNConfig, dict[str, Any
 
 def measured_images(release: str | Path, image_size: int, cloth: str = "template_square",
                     split: str = "test") -> torch.Tensor:
-    """The release's real depth images of one cloth as model input: `[N, 1, S, S]` in [0, 1]."""
-    from trtm_bench.data import schema
-    from trtm_bench.data.release import load_trtm_release
+    """The release's real depth images of one cloth as model input, made as the authors' loader makes it
+    (OpenCV bilinear to 720, then to `image_size`, / 255): `[N, 1, S, S]` in [0, 1]."""
+    from trtm_bench.data.release import INPUT, load_trtm_release
 
-    ds = load_trtm_release(release, cloth, kind="real", split=split, image_size=image_size)
-    return torch.stack([ds[i][schema.DEPTH_U8] for i in range(len(ds))]).float().unsqueeze(1) / 255.0
+    ds = load_trtm_release(release, cloth, kind="real", split=split, input_size=image_size)
+    return torch.stack([ds[i][INPUT] for i in range(len(ds))])
 
 
 def prepare(variant: Variant, out: str | Path, *, data: str | Path, reference: str | Path,

@@ -29,13 +29,14 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from trtm_bench.cloth.templates import ClothTemplate, get_template, square
 from trtm_bench.data import schema
+from trtm_bench.data.images import network_input
 from trtm_bench.data.loaders import collate, load_dataset
+from trtm_bench.data.release import INPUT as RELEASE_INPUT
 from trtm_bench.data.release import NATIVE_SIZE, load_trtm_release
 from trtm_bench.data.shards import DataError
 from trtm_bench.eval import metrics as M
@@ -165,6 +166,7 @@ class _Batch:
     keypoints_visible: np.ndarray | None  # [B, 9] bool
     keypoints_flagged: np.ndarray | None  # [B, 9] bool: a flag is known
     depth_encoding: DepthEncoding | str = DEFAULT_ENCODING
+    images: torch.Tensor | None = None   # [B, 1, I, I] network input made from the files (release), else None
 
 
 def _synthetic_batches(ds, batch_size: int) -> Iterator[_Batch]:
@@ -198,7 +200,8 @@ def _release_batches(ds, source: Source, split: str, batch_size: int,
                    silhouette=batch[schema.SILHOUETTE].numpy(), pixel=np.full(n, pixel),
                    camera_height=np.full(n, height), vertices_m=None, visible=None, keypoints_m=None,
                    keypoints_visible=None, keypoints_flagged=None,
-                   depth_encoding=REAL_DEPTH_ENCODING if source.kind == "real" else DEFAULT_ENCODING)
+                   depth_encoding=REAL_DEPTH_ENCODING if source.kind == "real" else DEFAULT_ENCODING,
+                   images=batch.get(RELEASE_INPUT))
         if source.kind == "simu":
             verts = batch[schema.VERTICES].double().numpy()
             vis = visibility(verts, tpl)  # Eq. 7 on the ground truth, as for our own samples
@@ -217,11 +220,14 @@ def _release_batches(ds, source: Source, split: str, batch_size: int,
         yield b
 
 
-def _model_input(depth_u8: np.ndarray, image_size: int) -> torch.Tensor:
-    img = torch.from_numpy(depth_u8.astype(np.float32) / 255.0).unsqueeze(1)
-    if img.shape[-1] != image_size:
-        img = F.interpolate(img, size=(image_size, image_size), mode="bilinear", align_corners=False)
-    return img
+def _model_input(b: _Batch, image_size: int) -> torch.Tensor:
+    """The network's input of a batch: the release's own (made from its files as the authors make it),
+    else the batch's 8-bit images resized by OpenCV's bilinear resize (`data.images.network_input`)."""
+    if b.images is not None:
+        if b.images.shape[-1] != image_size:
+            raise ValueError(f"batch images are {b.images.shape[-1]} px, the model takes {image_size} px")
+        return b.images
+    return network_input(b.depth_u8, image_size)
 
 
 def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, test_rotations: int,
@@ -240,7 +246,7 @@ def evaluate_source(model, model_cfg, batches: Iterator[_Batch], unit_m: float, 
     records: list[dict[str, Any]] = []
     for b in tqdm(batches, total=n_batches, desc=desc, unit="batch", disable=not progress):
         n, size = b.depth_u8.shape[0], b.depth_u8.shape[-1]
-        images = _model_input(b.depth_u8, model_cfg.image_size)
+        images = _model_input(b, model_cfg.image_size)
         pred_tu = model_predict(model, images, test_rotations, tpl)
         if refine is not None:
             pred_tu = refine(pred_tu, images)
@@ -326,7 +332,9 @@ def evaluate(checkpoint: str | Path, variant: str, *, synthetic: str | Path | No
         labels: imported keypoint labels of real images (`load_label_sets`).
         test_rotations: 8 for the paper's test-time selection, 1 for none.
         image_size: side at which release images are evaluated (px); None: their native size (552 for
-            the Blender samples, 720 for the real images). Our samples keep their own size.
+            the Blender samples, 720 for the real images). Our samples keep their own size. The network's
+            input of a release image is made from its file as the authors' loader makes it (OpenCV
+            bilinear to 720, then to the model's input side), whatever this size.
         sources: which of `SOURCES` to evaluate (default all).
         coordinate_mean: position errors (L_vtx,p, L_key,p) averaged over x, y, z as well as over points,
             as the authors' code computes the paper's Table 1 (default); False: Eq. 9 read literally, the
@@ -399,7 +407,8 @@ def _evaluate_one(src: Source, model, model_cfg, synthetic, release, labels, lab
         if not folder.is_dir():
             return _unavailable(f"{folder}: not found in the release")
         size = NATIVE_SIZE[src.kind] if image_size is None else int(image_size)
-        ds = load_trtm_release(release, src.cloth, kind=src.kind, split=split, image_size=size)
+        ds = load_trtm_release(release, src.cloth, kind=src.kind, split=split, image_size=size,
+                               input_size=model_cfg.image_size)
         origin = str(folder)
         unit = template_unit_m(get_template(src.cloth) if src.kind == "real" else square())
         if src.kind == "real":

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
 from trtm_bench.cloth.templates import square
+from trtm_bench.data.images import AUTHORS_LOAD_PX, network_input, read_depth_u8
 from trtm_bench.data.shards import DataError
 from trtm_bench.io import atomic_write_bytes, atomic_write_text
 from trtm_bench.model.gnn import TemplateGNN
@@ -40,23 +40,18 @@ def _output_stem(path: Path, root: Path) -> Path:
     return rel.with_name(rel.name.replace("_depth.png", "").replace(".png", ""))
 
 
-def _read_gray(path: Path) -> np.ndarray:
-    """A square depth image as `[S, S]` float32 pixel values / 255; errors name the file."""
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            gray = np.array(im.convert("L"), dtype=np.float32) / 255.0
-    except Exception as exc:
-        raise DataError(f"{path}: not a readable image ({exc})") from exc
-    if gray.ndim != 2 or gray.shape[0] != gray.shape[1] or gray.shape[0] == 0:
-        raise DataError(f"{path}: image is {gray.shape[-1]}x{gray.shape[0]}, expected a square top view")
-    return gray
+def _read_depth(path: Path) -> np.ndarray:
+    """A square 8-bit depth image, `[S, S]` uint8 (grey or three equal channels); errors name the file."""
+    depth = read_depth_u8(path)
+    if depth.shape[0] != depth.shape[1] or depth.shape[0] == 0:
+        raise DataError(f"{path}: image is {depth.shape[1]}x{depth.shape[0]}, expected a square top view")
+    return depth
 
 
 def _load_image(path: Path, size: int) -> torch.Tensor:
-    img = torch.from_numpy(_read_gray(path))[None, None]
-    return F.interpolate(img, size=(size, size), mode="bilinear", align_corners=False)[0]
+    """The network's input from a depth file as the authors' loader makes it (resized to 720, then to
+    `size`, / 255): `[1, size, size]` float32."""
+    return network_input(_read_depth(path)[None], size, load_px=AUTHORS_LOAD_PX)[0]
 
 
 def _load_model(checkpoint: str | Path) -> TemplateGNN:
@@ -92,7 +87,7 @@ def reconstruct(inputs: str | Path, checkpoint: str | Path, out: str | Path, tes
     if out.exists() and not out.is_dir():
         raise DataError(f"{out}: --out is a file, expected a folder for the meshes")
     for f in tqdm(files, desc="check images", unit="image", disable=len(files) < 100):
-        _read_gray(f)
+        _read_depth(f)
     model = _load_model(checkpoint)
     image_size = model.config.image_size
     template = square()

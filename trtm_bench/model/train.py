@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from trtm_bench.cloth.templates import square
 from trtm_bench.data import schema
+from trtm_bench.data.images import network_input
 from trtm_bench.data.loaders import collate, load_dataset
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from trtm_bench.model.checkpoint import CHECKPOINT_VERSION, load_checkpoint
@@ -80,14 +80,13 @@ def _noisy(batch: dict[str, Any], sensor, seed: int, epoch: int, indices: list[i
 
 
 def batch_to_tensors(batch: dict[str, Any], image_size: int, template) -> tuple[torch.Tensor, torch.Tensor]:
-    """Network input and target of a collated batch: depth `[B, 1, S, S]` in [0, 1] and vertices in
-    template units in the registered image-centred frame, re-indexed to the closest grid rotation.
+    """Network input and target of a collated batch: depth `[B, 1, S, S]` in [0, 1] (the 8-bit images
+    resized by OpenCV's bilinear resize, as the authors' transform does: `data.images.network_input`) and
+    vertices in template units in the registered image-centred frame, re-indexed to the closest grid rotation.
 
     Shapes: -> image `[B, 1, S, S]`, target `[B, V, 3]`.
     """
-    img = batch[schema.DEPTH_U8].float().unsqueeze(1) / 255.0
-    if img.shape[-1] != image_size:
-        img = F.interpolate(img, size=(image_size, image_size), mode="bilinear", align_corners=False)
+    img = network_input(batch[schema.DEPTH_U8], image_size)
     verts = batch[schema.VERTICES].double().clone()
     verts[..., :2] -= batch[schema.CAMERA][:, None, :2].double()
     target = torch.from_numpy(metres_to_template_units(verts.numpy(), template)).float()
