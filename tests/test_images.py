@@ -142,3 +142,16 @@ def test_unreadable_images_are_named(tmp_path):
     Image.fromarray(grey).save(tmp_path / "g.png")
     assert np.array_equal(read_depth_u8(tmp_path / "g.png"), grey)
     assert np.array_equal(read_rgb(tmp_path / "g.png"), np.stack([grey] * 3, -1))
+
+
+def test_marker_hue_on_a_band_edge_falls_in_the_band_it_starts():
+    from trtm_bench.data.markers import BANDS, _in_band, rgb_to_hsv
+
+    # (g - b) / chroma = 28 / 42 = 2/3: hue exactly 40 degrees, the first of yellow, not orange;
+    # (b - r) / chroma = -23 / 30 (+ 2): exactly 74, the first of green
+    pixels = np.array([[[184, 170, 142], [236, 250, 190]]], np.uint8)
+    hue, sat, value, chroma = rgb_to_hsv(pixels)
+    assert _in_band(hue, BANDS["yellow"])[0, 0] and not _in_band(hue, BANDS["orange"])[0, 0]
+    assert _in_band(hue, BANDS["green"])[0, 1] and not _in_band(hue, BANDS["yellow"])[0, 1]
+    assert np.allclose(sat[0], [42 / 184, 60 / 250], atol=1e-6)
+    assert np.allclose(chroma[0], [42 / 255, 60 / 255]) and np.allclose(value[0], [184 / 255, 250 / 255])

@@ -4,16 +4,18 @@ The release's real cloths carry coloured patches at their 9 keypoints (`real_col
 four corners in green, the centre in yellow (olive on the template square), and the two pairs of
 edge midpoints in orange and pink. Which pair is which differs by cloth (`SCHEMES`).
 
-Detection (numpy + scipy.ndimage, no OpenCV): on the cloth's pixels (the depth image's
-non-background), a pixel is a marker pixel when its saturation exceeds the cloth's median
-saturation by `saturation_margin` and its chroma (max - min channel) is at least `min_chroma`; it
-belongs to the hue band it falls in. Each band's mask is closed and opened (speckle of the printed
-pattern goes); a connected component is a marker blob when it is large enough (`min_area_px`),
+Detection (OpenCV): on the cloth's pixels (the depth image's non-background), a pixel is a marker
+pixel when its saturation (`cv2.cvtColor` to HSV) exceeds the cloth's median saturation by
+`saturation_margin` and its chroma (max - min channel) is at least `min_chroma`; it belongs to the
+hue band it falls in. Each band's mask is closed twice and opened once with a 3 x 3 square
+(speckle of the printed pattern goes); a 4-connected component
+(`cv2.connectedComponentsWithStats`) is a marker blob when it is large enough (`min_area_px`),
 compact (`max_elongation`), wide enough (`min_width_px`) and saturated enough on average
 (`blob_saturation_margin`, a hysteresis: faint rims join a patch, faint patches alone do not
 count). Blobs closer than `merge_px` are one marker (the largest stays), and per colour the
 largest ones up to its number of keypoints are kept. A blob's keypoint is its area centroid.
-Sizes are given at 720 px and scale with the image.
+Sizes are given at 720 px and scale with the image. The colour image is RGB (`data.images.read_rgb`
+turns OpenCV's blue-green-red order around when it reads the file).
 
 What it finds in the release (10 photos per cloth): 61 / 68 / 64 / 84 markers on the template
 square / larger square / rectangle / shirt, all 9 on each flat photo. Checked by eye on the
@@ -35,8 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from trtm_bench.cloth.templates import KEYPOINT_NAMES, get_template
 from trtm_bench.data.labels import N_KEYPOINTS, RawLabel, read_depth, write_coco
@@ -101,25 +103,33 @@ SCHEMES: dict[str, MarkerScheme] = {
 }
 
 
-def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Return hue (degrees), saturation, value and chroma (0-1) of an RGB image.
+# OpenCV's float HSV is a float32 computation: an 8-bit colour whose exact hue lies on a band's edge
+# (40 degrees: (g - b) / chroma = 2/3) can come back up to about 1e-4 degrees below it. The exact hue
+# of an 8-bit colour off an edge of `BANDS` is more than 0.007 degrees from it (74 = 60 (2 - 23/30)
+# is the tightest), so a hue this close below an edge is taken as on it: each pixel falls in the band
+# of its exact hue.
+HUE_EDGE_TOLERANCE_DEG = 1e-3
 
-    Shapes: `[H, W, 3]` uint8 -> four `[H, W]` float64.
+
+def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Return hue (degrees, [0, 360)), saturation, value and chroma (0-1) of an RGB image.
+
+    Hue and saturation come from `cv2.cvtColor` (`COLOR_RGB2HSV`) in float32 on the pixel values
+    0-255 (8-bit HSV would round hue to 2 degrees; at 0-255 the small constant OpenCV adds to its
+    divisors is negligible); value and chroma (max - min channel) are exact from the 8-bit values.
+
+    Shapes: `[H, W, 3]` uint8 RGB -> four `[H, W]` float32.
     """
-    c = np.asarray(rgb, dtype=np.float64) / 255.0
-    top, bottom = c.max(axis=-1), c.min(axis=-1)
-    chroma = top - bottom
-    safe = np.where(chroma > 0, chroma, 1.0)
-    r, g, b = c[..., 0], c[..., 1], c[..., 2]
-    hue = np.where(top == r, ((g - b) / safe) % 6.0,
-                   np.where(top == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)) * 60.0
-    hue = np.where(chroma > 0, hue, 0.0)
-    sat = np.where(top > 0, chroma / np.where(top > 0, top, 1.0), 0.0)
-    return hue, sat, top, chroma
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    hsv = cv2.cvtColor(rgb.astype(np.float32), cv2.COLOR_RGB2HSV)
+    hue = np.where(hsv[..., 0] >= 360.0, hsv[..., 0] - 360.0, hsv[..., 0])  # a rounding below 0 wraps to 360
+    top, bottom = rgb.max(axis=-1), rgb.min(axis=-1)
+    scale = np.float32(1.0 / 255.0)
+    return hue, hsv[..., 1], top.astype(np.float32) * scale, (top - bottom).astype(np.float32) * scale
 
 
 def _in_band(hue: np.ndarray, band: tuple[float, float]) -> np.ndarray:
-    start, end = band
+    start, end = band[0] - HUE_EDGE_TOLERANCE_DEG, band[1] - HUE_EDGE_TOLERANCE_DEG
     return (hue >= start) & (hue < end) if start < end else (hue >= start) | (hue < end)
 
 
@@ -156,38 +166,35 @@ def detect_markers(color: np.ndarray, cloth_mask: np.ndarray, scheme: MarkerSche
     candidate = cloth_mask & (sat >= base_sat + scheme.saturation_margin) & (chroma >= scheme.min_chroma)
     side = side_px / 720.0
     min_area = max(4.0, scheme.min_area_px * side ** 2)
-    structure = np.ones((3, 3), dtype=bool)
+    kernel = np.ones((3, 3), dtype=np.uint8)
     blobs: list[Marker] = []
     for colour in scheme.colours:
-        mask = candidate & _in_band(hue, BANDS[colour])
+        mask = (candidate & _in_band(hue, BANDS[colour])).astype(np.uint8)
         if not mask.any():
             continue
-        mask = ndimage.binary_opening(ndimage.binary_closing(mask, structure, iterations=2), structure)
-        labelled, n = ndimage.label(mask)
-        if n == 0:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel, iterations=2)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+        n, labelled, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=4)
+        if n <= 1:
             continue
-        rr, cc = np.nonzero(labelled)
-        ids = labelled[rr, cc]
-        blob_sat = np.bincount(ids, sat[rr, cc], n + 1)[1:]
-        rr, cc = rr.astype(np.float64), cc.astype(np.float64)
-        area = np.bincount(ids, minlength=n + 1)[1:].astype(np.float64)
-        blob_sat = blob_sat / np.maximum(area, 1)
-        mr = np.bincount(ids, rr, n + 1)[1:] / np.maximum(area, 1)
-        mc = np.bincount(ids, cc, n + 1)[1:] / np.maximum(area, 1)
-        # second moments: a marker patch is compact, a printed stripe or a fold's rim is long and thin
-        vrr = np.bincount(ids, rr * rr, n + 1)[1:] / np.maximum(area, 1) - mr ** 2
-        vcc = np.bincount(ids, cc * cc, n + 1)[1:] / np.maximum(area, 1) - mc ** 2
-        vrc = np.bincount(ids, rr * cc, n + 1)[1:] / np.maximum(area, 1) - mr * mc
-        half_trace, det = (vrr + vcc) / 2.0, vrr * vcc - vrc ** 2
-        root = np.sqrt(np.maximum(half_trace ** 2 - det, 0.0))
-        minor, major = half_trace - root + 1.0 / 12.0, half_trace + root + 1.0 / 12.0
-        elongation, width = np.sqrt(major / minor), np.sqrt(12.0 * minor)
-        for i in range(n):
-            if (area[i] >= min_area and elongation[i] <= scheme.max_elongation
-                    and width[i] >= scheme.min_width_px * side
-                    and blob_sat[i] >= base_sat + scheme.blob_saturation_margin):
+        area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+        blob_sat = np.bincount(labelled.ravel(), sat.ravel().astype(np.float64), n) / np.maximum(area, 1)
+        for i in range(1, n):
+            if area[i] < min_area or blob_sat[i] < base_sat + scheme.blob_saturation_margin:
+                continue
+            x0, y0 = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
+            w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
+            m = cv2.moments((labelled[y0:y0 + h, x0:x0 + w] == i).astype(np.uint8), binaryImage=True)
+            # second moments: a marker patch is compact, a printed stripe or a fold's rim is long and thin;
+            # a pixel's own extent adds 1/12 px^2 along each axis
+            vxx, vyy, vxy = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
+            half_trace, det = (vxx + vyy) / 2.0, vxx * vyy - vxy ** 2
+            root = np.sqrt(max(half_trace ** 2 - det, 0.0))
+            minor, major = half_trace - root + 1.0 / 12.0, half_trace + root + 1.0 / 12.0
+            if np.sqrt(major / minor) <= scheme.max_elongation and np.sqrt(12.0 * minor) >= scheme.min_width_px * side:
                 # pixel (r, c) spans [r, r + 1): its centre is r + 0.5
-                blobs.append(Marker(colour, float(mc[i]) + c0 + 0.5, float(mr[i]) + r0 + 0.5, int(area[i])))
+                cx, cy = centroids[i]
+                blobs.append(Marker(colour, float(cx) + c0 + 0.5, float(cy) + r0 + 0.5, int(area[i])))
     # one marker per place: a smaller blob near a larger one (a patch split by a crease, or its
     # rim falling into a neighbouring hue band) is part of it
     blobs.sort(key=lambda m: -m.area)
