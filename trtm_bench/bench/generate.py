@@ -138,7 +138,9 @@ def format_table(report: dict[str, Any]) -> str:
     b = report.get("baseline") or {}
     lines = [f"model: cloth {m.get('cloth')}, ranges {m.get('ranges')}"
              + (f"; baseline: cloth {b['cloth']}, ranges {b['ranges']}" if b else ""),
-             f"{'tier':6} {'samples/s':>10} {'rejected':>9} {'one lane':>9} {'speed-up':>9}"
+             f"{'tier':6} {'samples/s':>10} {'rejected':>9}"
+             + (f" {'one lane':>9} {'speed-up':>9}" if any("lanes_speedup" in r for r in report["tiers"].values())
+                else "")
              + (f" {'baseline':>9} {'cost':>7}" if b else "")]
     for tier, r in report["tiers"].items():
         extra = (f" {r['one_lane_samples_per_s']:9.2f} {r['lanes_speedup']:8.2f}x" if "lanes_speedup" in r else "")
