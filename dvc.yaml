@@ -29,6 +29,8 @@ stages:
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py
+      - trtm_bench/eval/__init__.py
+      - trtm_bench/eval/silhouette.py
       - trtm_bench/io.py
       - trtm_bench/manip/__init__.py
       - trtm_bench/manip/metrics.py
@@ -267,6 +269,9 @@ stages:
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py
+      - trtm_bench/eval/__init__.py
+      - trtm_bench/eval/bootstrap.py
+      - trtm_bench/eval/silhouette.py
       - trtm_bench/io.py
       - trtm_bench/log
       - trtm_bench/manip
@@ -288,6 +293,9 @@ stages:
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py
+      - trtm_bench/eval/__init__.py
+      - trtm_bench/eval/bootstrap.py
+      - trtm_bench/eval/silhouette.py
       - trtm_bench/io.py
       - trtm_bench/log
       - trtm_bench/manip
@@ -333,6 +341,8 @@ stages:
       - trtm_bench/cloth
       - trtm_bench/data
       - trtm_bench/errors.py
+      - trtm_bench/eval/__init__.py
+      - trtm_bench/eval/bootstrap.py
       - trtm_bench/gap
       - trtm_bench/io.py
       - trtm_bench/render

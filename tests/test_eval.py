@@ -392,3 +392,22 @@ def test_bad_inputs_are_named(tiny_world, tmp_path):
     (tmp_path / "r.json").write_text("{")
     with pytest.raises(ResultError, match="not readable JSON"):
         load_result(tmp_path / "r.json")
+
+
+def test_best_silhouette_similarity_is_the_best_pair():
+    gen = np.random.default_rng(2)
+    sil = gen.random((5, 12, 12)) < 0.5
+    targets = gen.random((7, 12, 12)) < 0.4
+    pairs = torch.stack([M.silhouette_similarity(sil, np.broadcast_to(t, sil.shape)) for t in targets])
+    assert torch.equal(M.best_silhouette_similarity(sil, targets), pairs.amax(dim=0))   # exact counts
+    soft = gen.random((5, 12, 12))
+    pairs = torch.stack([M.silhouette_similarity(soft, np.broadcast_to(t, soft.shape)) for t in targets])
+    torch.testing.assert_close(M.best_silhouette_similarity(soft, targets), pairs.amax(dim=0), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="differ"):
+        M.best_silhouette_similarity(sil, targets[:, :11])
+    with pytest.raises(ValueError, match="cover a pixel"):
+        M.best_silhouette_similarity(sil, np.zeros((1, 12, 12), bool))
+    assert math.isnan(float(M.silhouette_similarity(sil[:1], np.zeros((1, 12, 12), bool))[0]))
+    # a binary footprint is counted, a soft one summed: the same coverage for the same pixels
+    assert torch.equal(M.coverage(sil, 0.01, 0.5), M.coverage(sil.astype(np.float32), 0.01, 0.5))
+    assert torch.equal(M.coverage(torch.from_numpy(sil), 0.01, 0.5), M.coverage(sil, 0.01, 0.5))

@@ -26,7 +26,6 @@ from trtm_bench.manip.querying import (
     query_candidates,
     query_pair,
 )
-from trtm_bench.manip.trials import bootstrap_ci
 
 SUBSET = list(G.CORNERS) + [10, 14]  # 15 pairs: corners, and one pair of opposite edge midpoints
 
@@ -99,6 +98,30 @@ def test_flat_cloth_scores_one_against_itself(template):
     tri = target_vertices(template, "triangle")
     assert silhouette_similarity(tri, template, "triangle") == pytest.approx(1.0, abs=1e-6)
     assert cloth_coverage(tri, template) == pytest.approx(0.5, abs=0.01)
+
+
+def test_trial_metrics_are_the_eval_measures_on_the_same_silhouettes(template):
+    from trtm_bench.eval import metrics as EM
+    from trtm_bench.manip.metrics import COVER_EXTENT_M, COVER_PIXEL_M, SIL_PIXEL_M, _centred_masks, target_masks
+    from trtm_bench.render.raster import TopView, silhouette
+
+    tri = target_vertices(template, "triangle")
+    rumpled = tri + np.random.default_rng(0).normal(0.0, 0.01, tri.shape) * np.array([1.0, 1.0, 0.2])
+    x = np.stack([tri, target_vertices(template, "flat"), rumpled])
+    targets = target_masks(template, "triangle", n_angles=12)
+    sil = _centred_masks(x, template.faces, SIL_PIXEL_M, targets.shape[-1])
+    got = silhouette_similarity(x, template, targets)
+    # the eval measure of every (cloth, pose) pair, and by hand: 1 - |S xor T| / |T|, at the best pose
+    pairs = np.stack([EM.silhouette_similarity(sil, np.broadcast_to(t, sil.shape)).numpy() for t in targets])
+    by_hand = np.array([max(1.0 - (s ^ t).sum() / t.sum() for t in targets) for s in sil])
+    assert got.dtype == np.float64 and np.array_equal(got, pairs.max(axis=0)) and np.array_equal(got, by_hand)
+    assert silhouette_similarity(x[2], template, targets) == got[2]
+    n = int(round(COVER_EXTENT_M / COVER_PIXEL_M))
+    footprint = silhouette(x, template.faces, TopView(n, n, COVER_PIXEL_M))
+    cov = cloth_coverage(x, template)
+    assert np.array_equal(cov, EM.coverage(footprint, COVER_PIXEL_M, template.area).numpy())
+    assert np.array_equal(cov, footprint.sum(axis=(1, 2)) * COVER_PIXEL_M * COVER_PIXEL_M / template.area)
+    assert cloth_coverage(x[1], template) == cov[1]
 
 
 def test_querying_list_for_flat_puts_adjacent_corners_first(querying, template):
@@ -366,11 +389,23 @@ def test_querying_file_errors_name_the_file(tmp_path, template):
         load_querying(bad)
 
 
-def test_bootstrap_interval():
-    assert bootstrap_ci(np.full(10, 0.8)) == pytest.approx((0.8, 0.8))
-    lo, hi = bootstrap_ci(np.r_[np.zeros(50), np.ones(50)])
-    assert lo < 0.5 < hi and hi - lo < 0.3
-    assert np.isnan(bootstrap_ci(np.array([1.0]))[0])
+def test_summary_interval_is_the_one_bootstrap_and_needs_two_trials():
+    from trtm_bench.eval.bootstrap import bootstrap_mean
+    from trtm_bench.manip.trials import _mean_entry
+
+    assert _mean_entry(np.full(10, 0.8), 0) == {"mean": 0.8, "ci_low": 0.8, "ci_high": 0.8}
+    half = np.r_[np.zeros(50), np.ones(50), np.nan]
+    e = _mean_entry(half, 3)
+    assert e["ci_low"] < 0.5 < e["ci_high"] and e["ci_high"] - e["ci_low"] < 0.3
+    # the percentile interval of the seeded resamples of the finite values, the mean of those
+    rng = np.random.default_rng(3)
+    means = half[:100][rng.integers(0, 100, size=(2000, 100))].mean(axis=1)
+    alpha = (1.0 - 0.95) / 2.0
+    assert (e["ci_low"], e["ci_high"]) == tuple(np.quantile(means, [alpha, 1.0 - alpha]))
+    assert e == {k: getattr(bootstrap_mean(half, seed=3), k) for k in ("mean", "ci_low", "ci_high")}
+    one = _mean_entry(np.array([0.7, np.nan]), 0)  # one trial: its mean, no interval
+    assert one["mean"] == 0.7 and np.isnan(one["ci_low"]) and np.isnan(one["ci_high"])
+    assert all(np.isnan(v) for v in _mean_entry(np.array([np.nan]), 0).values())
 
 
 def _check_run(out, n_actions: int, dual: bool) -> list[dict]:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from trtm_bench.cloth.templates import square
-from trtm_bench.render.raster import TopView, coverage, height_map
+from trtm_bench.manip.metrics import cloth_coverage
+from trtm_bench.render.raster import TopView, height_map, silhouette
 
 
 def test_flat_square_covers_its_area_and_height():
@@ -15,7 +16,9 @@ def test_flat_square_covers_its_area_and_height():
     covered = np.isfinite(h)
     assert covered.sum() * 0.002**2 == pytest.approx(0.09, rel=0.02)
     assert np.allclose(h[covered], 0.01)
-    assert coverage(x, t.faces, 0.09) == pytest.approx(1.0, rel=0.02)
+    assert np.array_equal(silhouette(x, t.faces, cam), covered)
+    assert silhouette(x[None], t.faces, cam).shape == (1, 200, 200)
+    assert cloth_coverage(x, t) == pytest.approx(1.0, rel=0.02)
 
 
 def test_orientation_of_the_image():
@@ -35,4 +38,4 @@ def test_top_layer_wins_and_folding_halves_coverage():
     x[top, 2] = 0.005
     h = height_map(x, t.faces, TopView(200, 200, 0.002))
     assert np.nanmax(np.where(np.isfinite(h), h, np.nan)) == pytest.approx(0.005)
-    assert coverage(x, t.faces, 0.09) == pytest.approx(0.5, rel=0.03)
+    assert cloth_coverage(x, t) == pytest.approx(0.5, rel=0.03)

@@ -194,7 +194,7 @@ def test_sewn_vertices_count_as_one_point():
 
 
 def test_fling_of_a_flat_cloth_through_adjacent_corners_stays_flat(small_square):
-    from trtm_bench.render.raster import coverage
+    from trtm_bench.manip.metrics import cloth_coverage
 
     t = small_square
     sim = ClothSimulator(t)
@@ -203,7 +203,7 @@ def test_fling_of_a_flat_cloth_through_adjacent_corners_stays_flat(small_square)
     assert traj.vertices.shape[1] == 2 and params["action"] == "fling"
     r = sim.run(flat[None], traj)
     assert health_reasons(r, t.faces, t) == [""]
-    assert coverage(r.vertices[0], t.faces, t.area) > 0.9
+    assert cloth_coverage(r.vertices[0], t) > 0.9
 
 
 def test_pick_place_carries_the_point_to_the_place(small_square):

@@ -17,7 +17,7 @@ from trtm_bench.cloth.params import ClothParams, StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate, square
 from trtm_bench.cloth.trajectory import GripperTrajectory
-from trtm_bench.render.raster import coverage
+from trtm_bench.manip.metrics import cloth_coverage
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ def final_stats(vertices: np.ndarray, template: ClothTemplate, params: ClothPara
     """Shape statistics of one final mesh that any engine's result can be compared on."""
     x = np.asarray(vertices, dtype=np.float64)
     return {
-        "coverage": float(coverage(x, template.faces, template.area)),
+        "coverage": float(cloth_coverage(x, template)),
         "max_height_m": float(x[:, 2].max() - params.table_height),
         "mean_height_m": float(x[:, 2].mean() - params.table_height),
         "centroid_x_m": float(x[:, 0].mean()),

@@ -1,15 +1,6 @@
-"""Evaluation: the paper's reconstruction metrics (Eq. 9-12, Table 1), coverage and silhouette
-similarity for manipulation, bootstrap intervals, and the evaluation of a checkpoint per source."""
+"""Evaluation: the paper's reconstruction metrics (Eq. 9-12, Table 1, `eval.metrics`), the measures on
+silhouettes that the manipulation scores share (`eval.silhouette`: coverage, silhouette similarity),
+the toolkit's one bootstrap of means (`eval.bootstrap`), and the evaluation of a checkpoint per source.
 
-from __future__ import annotations
-
-from trtm_bench.eval.bootstrap import Interval, bootstrap_mean, bootstrap_paired_difference
-from trtm_bench.eval.metrics import (METRICS, UNITS, chamfer_mm, coverage, flag_error, keypoint_metrics,
-                                     position_error_mm, silhouette_error, silhouette_similarity, t_loss,
-                                     vertex_metrics)
-
-__all__ = [
-    "METRICS", "UNITS", "flag_error", "position_error_mm", "vertex_metrics", "keypoint_metrics",
-    "silhouette_error", "chamfer_mm", "t_loss", "coverage", "silhouette_similarity",
-    "Interval", "bootstrap_mean", "bootstrap_paired_difference",
-]
+The package imports none of its modules, so that a stage using one measure (a trial's coverage, a gap
+analysis' bootstrap) does not reach, and depend on, the reconstruction network behind the others."""

@@ -302,7 +302,7 @@ def summarise(records: list[dict[str, Any]], missing: dict[str, str], n_resample
     out: dict[str, dict[str, Any]] = {}
     for k in M.METRICS:
         values = [r[k] for r in records if r.get(k) is not None]
-        iv = bootstrap_mean(values, n_resamples, confidence, seed)
+        iv = bootstrap_mean(values, confidence=confidence, n_resamples=n_resamples, seed=seed)
         if iv.n == 0:
             out[k] = {"mean": None, "ci_low": None, "ci_high": None, "n": 0,
                       "missing": missing.get(k, "no sample has a value")}

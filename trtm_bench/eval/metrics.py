@@ -11,7 +11,8 @@ results are in the units of Table 1: mm for positions, % for flags and silhouett
   paper's numbers so (torch's L1Loss over vertices and coordinates), and `eval.evaluate` reports
   position errors this way by default so that Table 1 compares like with like.
 - L_sil: Eq. 11, sum_p (S~_p - S^_p)^2 / ||S^||^2, %; for binary silhouettes the pixels where
-  exactly one of the two is cloth, over the observed cloth area.
+  exactly one of the two is cloth, over the observed cloth area. It, coverage and silhouette
+  similarity (the manipulation scores) are `eval.silhouette`'s, the toolkit's one copy of each.
 - L_cham: the square root of Eq. 12 (the mean over observed depth points of the squared distance to
   the nearest predicted vertex), so that it is a length in mm as Table 1 prints it.
 - T_loss: Eq. 8 without L_vtx,p and L_regu in the table's units, L_key,p + 0.5 L_sil + 0.5 L_cham;
@@ -30,22 +31,28 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from trtm_bench.eval.silhouette import (
+    as_bool_tensor as _b,
+    as_float64_tensor as _t,
+    best_silhouette_similarity,
+    coverage,
+    silhouette_error,
+    silhouette_similarity,
+)
 from trtm_bench.model.symmetry import grid_rotations
+
+__all__ = [
+    "T_LOSS_WEIGHTS", "METRICS", "UNITS", "PairMetrics", "flag_error", "position_error_mm", "square_symmetries",
+    "best_reindexing", "vertex_metrics", "keypoint_metrics", "silhouette_error", "chamfer_mm", "t_loss",
+    # the measures on silhouettes, `eval.silhouette`'s
+    "coverage", "silhouette_similarity", "best_silhouette_similarity",
+]
 
 # Eq. 8 weights that T_loss keeps (lambda_s, lambda_c; lambda_k = 1).
 T_LOSS_WEIGHTS = {"L_key_p": 1.0, "L_sil": 0.5, "L_cham": 0.5}
 METRICS = ("L_vtx_f", "L_vtx_p", "L_key_f", "L_key_p", "L_sil", "L_cham", "T_loss")
 UNITS = {"L_vtx_f": "%", "L_vtx_p": "mm", "L_key_f": "%", "L_key_p": "mm", "L_sil": "%", "L_cham": "mm",
          "T_loss": "mm + 0.5 % + 0.5 mm"}
-
-
-def _t(x) -> torch.Tensor:
-    return x.detach().to("cpu", torch.float64) if isinstance(x, torch.Tensor) else torch.as_tensor(
-        np.asarray(x, dtype=np.float64))
-
-
-def _b(x) -> torch.Tensor:
-    return x.detach().to("cpu").bool() if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x, dtype=bool))
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -174,22 +181,6 @@ def keypoint_metrics(pred_m, pred_visible, gt_keypoints_m, gt_keypoints_visible,
     return PairMetrics(pos, flags, k)
 
 
-def silhouette_error(pred_silhouette, gt_silhouette) -> torch.Tensor:
-    """Returns Eq. 11 per sample, %: sum over pixels of (S~ - S^)^2 over ||S^||^2.
-
-    Silhouettes may be soft (values in [0, 1]); an empty observed silhouette gives NaN.
-
-    Shapes: pred_silhouette, gt_silhouette `[B, H, W]` -> `[B]`.
-    """
-    p, g = _t(pred_silhouette), _t(gt_silhouette)
-    if p.shape != g.shape:
-        raise ValueError(f"silhouette shapes differ: prediction {tuple(p.shape)}, observation {tuple(g.shape)}")
-    num = ((p - g) ** 2).flatten(1).sum(-1)
-    den = (g ** 2).flatten(1).sum(-1)
-    out = 100.0 * num / den.clamp_min(1e-12)
-    return torch.where(den > 0, out, torch.full_like(out, float("nan")))
-
-
 def chamfer_mm(points_m, pred_m, mask=None, chunk: int = 16384) -> torch.Tensor:
     """Returns the root of Eq. 12 per sample, mm: sqrt(mean over observed points of the squared
     distance to the nearest predicted vertex). A sample without points gives NaN.
@@ -213,23 +204,3 @@ def t_loss(l_key_p, l_sil, l_cham) -> torch.Tensor:
     """
     w = T_LOSS_WEIGHTS
     return w["L_key_p"] * _t(l_key_p) + w["L_sil"] * _t(l_sil) + w["L_cham"] * _t(l_cham)
-
-
-def coverage(silhouette, pixel_m: float, flat_area_m2: float) -> torch.Tensor:
-    """Returns the top-view coverage per sample: the cloth's footprint over its flattened area
-    (FlingBot's measure, the paper's flat-target score), a fraction (1 = flat).
-
-    Shapes: silhouette `[B, H, W]` (binary or soft) with pixels `pixel_m` wide on the table -> `[B]`.
-    """
-    if not (pixel_m > 0 and flat_area_m2 > 0):
-        raise ValueError(f"pixel_m and flat_area_m2 must be > 0, got {pixel_m}, {flat_area_m2}")
-    return _t(silhouette).flatten(1).sum(-1) * pixel_m * pixel_m / flat_area_m2
-
-
-def silhouette_similarity(silhouette, target_silhouette) -> torch.Tensor:
-    """Returns 1 - L_sil(S, S_target) per sample as a fraction (the paper's triangle / rectangle
-    target score, Sec. V-B); not clipped, so a silhouette far off its target can score below 0.
-
-    Shapes: `[B, H, W]` each -> `[B]`.
-    """
-    return 1.0 - silhouette_error(silhouette, target_silhouette) / 100.0

@@ -50,7 +50,7 @@ from numba import njit, prange
 
 from trtm_bench.cloth.health import edge_strain
 from trtm_bench.cloth.templates import ClothTemplate
-from trtm_bench.eval.bootstrap import CONFIDENCE, N_RESAMPLES, Interval, bootstrap_mean
+from trtm_bench.eval.bootstrap import N_RESAMPLES, Interval, bootstrap_difference, bootstrap_mean
 from trtm_bench.manip.metrics import cloth_coverage
 from trtm_bench.render.visibility import visibility
 
@@ -347,24 +347,6 @@ class StatisticComparison:
                 "p_mann_whitney": self.p_value, "p_ks": self.p_ks, "p_holm": self.p_holm}
 
 
-def bootstrap_difference(a, b, n_resamples: int = N_RESAMPLES, confidence: float = CONFIDENCE,
-                         seed: int = 0) -> tuple[float | None, float | None, float | None]:
-    """mean(a) - mean(b) of two independent samples (finite values) with a percentile bootstrap interval
-    (each sample resampled on its own); Nones when either has no value."""
-    a = np.asarray(a, dtype=np.float64).ravel()
-    b = np.asarray(b, dtype=np.float64).ravel()
-    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-    if a.size == 0 or b.size == 0:
-        return None, None, None
-    rng = np.random.default_rng(seed)
-    boots = (a[rng.integers(0, a.size, (n_resamples, a.size))].mean(axis=1)
-             - b[rng.integers(0, b.size, (n_resamples, b.size))].mean(axis=1))
-    alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(boots, [alpha, 1.0 - alpha])
-    diff = float(a.mean() - b.mean())
-    return diff, float(min(lo, diff)), float(max(hi, diff))
-
-
 def _two_sample_p(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     from scipy.stats import ks_2samp, mannwhitneyu
 
@@ -385,10 +367,11 @@ def compare_statistics(simulated: np.ndarray, target: np.ndarray, n_boot: int = 
     out = []
     for j, name in enumerate(STATISTICS):
         a, b = simulated[:, j], target[:, j]
-        diff, lo, hi = bootstrap_difference(a, b, n_boot, seed=seed + 3 * j)
+        diff = bootstrap_difference(a, b, n_resamples=n_boot, seed=seed + 3 * j)
         p, p_ks = _two_sample_p(a, b)
-        out.append(StatisticComparison(name, bootstrap_mean(a, n_boot, seed=seed + 3 * j + 1),
-                                       bootstrap_mean(b, n_boot, seed=seed + 3 * j + 2), diff, lo, hi, p, p_ks))
+        out.append(StatisticComparison(name, bootstrap_mean(a, n_resamples=n_boot, seed=seed + 3 * j + 1),
+                                       bootstrap_mean(b, n_resamples=n_boot, seed=seed + 3 * j + 2),
+                                       diff.mean, diff.ci_low, diff.ci_high, p, p_ks))
     ps = np.array([c.p_value for c in out])
     finite = np.isfinite(ps)
     adjusted = np.full(len(ps), np.nan)

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from trtm_bench.cloth.tiers import TIERS
+from trtm_bench.eval.bootstrap import bootstrap_paired_difference
 from trtm_bench.io import atomic_write_json, atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -40,16 +41,14 @@ SEED_OFFSET = 5_000
 def paired_gain(before: np.ndarray, after: np.ndarray, n_resamples: int = 2000, seed: int = 0,
                 confidence: float = 0.95) -> dict[str, Any]:
     """Mean of `before - after` over the pairs where both are finite, with a percentile bootstrap
-    interval (NaN bounds for fewer than 2 pairs)."""
-    d = np.asarray(before, dtype=np.float64) - np.asarray(after, dtype=np.float64)
-    d = d[np.isfinite(d)]
-    out: dict[str, Any] = {"n": int(len(d)), "mean": float(d.mean()) if len(d) else float("nan"),
-                           "ci_low": float("nan"), "ci_high": float("nan"), "significant": False}
-    if len(d) >= 2:
-        rng = np.random.default_rng(seed)
-        means = d[rng.integers(0, len(d), size=(n_resamples, len(d)))].mean(axis=1)
-        a = (1.0 - confidence) / 2.0
-        out["ci_low"], out["ci_high"] = float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+    interval (`eval.bootstrap.bootstrap_paired_difference`; NaN bounds for fewer than 2 pairs)."""
+    iv = bootstrap_paired_difference(before, after, confidence=confidence, n_resamples=n_resamples, seed=seed,
+                                     min_n=2)
+    nan = float("nan")
+    out: dict[str, Any] = {"n": iv.n, "mean": nan if iv.mean is None else iv.mean,
+                           "ci_low": nan if iv.ci_low is None else iv.ci_low,
+                           "ci_high": nan if iv.ci_high is None else iv.ci_high, "significant": False}
+    if iv.ci_low is not None:
         out["significant"] = bool(out["ci_low"] > 0 or out["ci_high"] < 0)
     return out
 

@@ -54,6 +54,7 @@ from tqdm import tqdm
 
 from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
+from trtm_bench.eval.bootstrap import bootstrap_mean
 from trtm_bench.gap.adequacy import assess, depth_whiteness, ensemble
 from trtm_bench.gap.causes import Cause, current_values, make_causes
 from trtm_bench.gap.forward import (
@@ -209,11 +210,15 @@ class GapResult:
 
 def bootstrap_mean_interval(values: np.ndarray, level: float, rng: np.random.Generator,
                             n_boot: int = 2000) -> tuple[float, float]:
-    """Two-sided percentile bootstrap interval of the mean at confidence 1 - 2 level: (low, high)."""
+    """The percentile bootstrap interval of the mean with `level` in each tail (a one-sided test at
+    `level` reads its lower bound): `eval.bootstrap.bootstrap_mean` at confidence 1 - 2 level, drawn
+    from `rng`. Any non-finite value (an episode whose likelihood is undefined) leaves the interval
+    undefined: (NaN, NaN), nothing drawn. Returns (low, high)."""
     values = np.asarray(values, dtype=np.float64)
-    idx = rng.integers(0, len(values), size=(n_boot, len(values)))
-    means = values[idx].mean(axis=1)
-    return float(np.quantile(means, level)), float(np.quantile(means, 1 - level))
+    if not np.isfinite(values).all():
+        return float("nan"), float("nan")
+    iv = bootstrap_mean(values, confidence=1.0 - 2.0 * level, n_resamples=n_boot, seed=rng)
+    return iv.ci_low, iv.ci_high
 
 
 def split_episodes(measured: MeasuredSet, seed: int = 0, test_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:

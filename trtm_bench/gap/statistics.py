@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from trtm_bench.eval.bootstrap import bootstrap_difference
+
 STATISTICS = ("footprint_area_m2", "footprint_solidity", "footprint_elongation", "boundary_ratio",
               "height_mean_m", "height_std_m", "height_p90_m", "flat_level_m", "layer_step_m",
               "ridge_curvature_per_m", "ridge_width_m", "roughness_m", "edge_height_m", "tilt_gradient")
@@ -177,7 +179,8 @@ def holm(p_values: np.ndarray) -> np.ndarray:
 
 def compare(measured: np.ndarray, simulated: np.ndarray, rng: np.random.Generator, n_boot: int = 2000,
             n_perm: int = 2000, level: float = 0.05) -> list[Comparison]:
-    """Compare statistic banks `[N_m, S]` and `[N_s, S]` column by column (module docstring)."""
+    """Compare statistic banks `[N_m, S]` and `[N_s, S]` column by column (module docstring); the
+    intervals are two-sided at confidence 1 - `level`, drawn from `rng` (as are the permutations)."""
     out = []
     for j, name in enumerate(STATISTICS):
         a = measured[:, j][np.isfinite(measured[:, j])]
@@ -186,14 +189,12 @@ def compare(measured: np.ndarray, simulated: np.ndarray, rng: np.random.Generato
             out.append(Comparison(name, float("nan"), float("nan"), float("nan"), float("nan"), float("nan"), 1.0))
             continue
         diff = a.mean() - b.mean()
-        ia = rng.integers(0, len(a), (n_boot, len(a))); ib = rng.integers(0, len(b), (n_boot, len(b)))
-        boots = a[ia].mean(axis=1) - b[ib].mean(axis=1)
+        interval = bootstrap_difference(a, b, confidence=1.0 - level, n_resamples=n_boot, seed=rng)
         pooled = np.concatenate([a, b])
         perm = np.array([rng.permutation(pooled) for _ in range(n_perm)])
         pdiff = perm[:, :len(a)].mean(axis=1) - perm[:, len(a):].mean(axis=1)
         p = (1 + np.sum(np.abs(pdiff) >= abs(diff) - 1e-15)) / (n_perm + 1)
-        out.append(Comparison(name, float(a.mean()), float(b.mean()), float(diff),
-                              float(np.quantile(boots, level / 2)), float(np.quantile(boots, 1 - level / 2)),
+        out.append(Comparison(name, float(a.mean()), float(b.mean()), float(diff), interval.ci_low, interval.ci_high,
                               float(p)))
     adj = holm(np.array([c.p_value for c in out]))
     for c, q in zip(out, adj):

@@ -1,10 +1,13 @@
 """Trial metrics: top-view coverage and silhouette similarity to a target shape (paper Sec. V-B).
 
-Coverage is FlingBot's: the cloth's top-view footprint over its flat area (`render.raster.coverage`).
-Silhouette similarity is the paper's 1 - L_sil(S_flipped, S_target) with the authors' silhouette
-loss sum|S_target - S| / sum S_target. A target (flat, triangle, rectangle) is a shape, not a pose:
-the flipped cloth lies wherever and however the fling laid it, so both silhouettes are centred on
-their area centroids and the target is turned to the best of `n_angles` yaw angles first (2 degree steps by default).
+The measures on footprints are `eval.silhouette`'s (`coverage`, `best_silhouette_similarity`); this
+module rasterises a mesh's footprint (`render.raster.silhouette`) and places it. Coverage is
+FlingBot's: the cloth's top-view footprint over its flat area, on a `COVER_EXTENT_M` square canvas
+of `COVER_PIXEL_M` cells. Silhouette similarity is the paper's 1 - L_sil(S_flipped, S_target) with
+the authors' silhouette loss sum|S_target - S| / sum S_target. A target (flat, triangle, rectangle)
+is a shape, not a pose: the flipped cloth lies wherever and however the fling laid it, so both
+silhouettes are centred on their area centroids and the target is turned to the best of `n_angles`
+yaw angles first (2 degree steps by default).
 """
 
 from __future__ import annotations
@@ -12,11 +15,15 @@ from __future__ import annotations
 import numpy as np
 
 from trtm_bench.cloth.templates import ClothTemplate
-from trtm_bench.render.raster import TopView, coverage, height_map
+from trtm_bench.eval.silhouette import best_silhouette_similarity, coverage
+from trtm_bench.render.raster import TopView, silhouette
 
 TARGETS = ("flat", "triangle", "rectangle")
 # Top-view grid of the similarity silhouettes: 4 mm cells (75 across the 0.30 m square).
 SIL_PIXEL_M = 0.004
+# Coverage canvas: 2 mm cells over 1.2 m x 1.2 m centred at the origin.
+COVER_PIXEL_M = 0.002
+COVER_EXTENT_M = 1.2
 
 
 def target_vertices(template: ClothTemplate, target: str, thickness: float = 0.005) -> np.ndarray:
@@ -45,7 +52,7 @@ def _centred_masks(vertices: np.ndarray, faces: np.ndarray, pixel: float, size: 
     x = np.array(vertices, dtype=np.float64)
     x[..., :2] -= x[..., :2].mean(axis=1, keepdims=True)
     cam = TopView(size, size, pixel)
-    mask = np.isfinite(height_map(x, faces, cam))
+    mask = silhouette(x, faces, cam)
     # move each cloth so that its footprint centroid (not its vertex mean) sits at the image centre
     rows = (np.arange(size) + 0.5 - size / 2) * pixel
     area = np.maximum(mask.sum(axis=(1, 2)), 1)
@@ -53,7 +60,7 @@ def _centred_masks(vertices: np.ndarray, faces: np.ndarray, pixel: float, size: 
     cx = (mask.sum(axis=1) * rows).sum(axis=1) / area
     x[..., 0] -= cx[:, None]
     x[..., 1] -= cy[:, None]
-    return np.isfinite(height_map(x, faces, cam))
+    return silhouette(x, faces, cam)
 
 
 def target_masks(template: ClothTemplate, target: str, n_angles: int = 180, pixel: float = SIL_PIXEL_M,
@@ -87,16 +94,21 @@ def silhouette_similarity(vertices: np.ndarray, template: ClothTemplate, target:
     single = np.ndim(vertices) == 2
     x = np.asarray(vertices, dtype=np.float64)[None] if single else np.asarray(vertices, dtype=np.float64)
     masks_t = target_masks(template, target, n_angles, pixel) if isinstance(target, str) else np.asarray(target, bool)
-    size = masks_t.shape[-1]
-    masks = _centred_masks(x, template.faces, pixel, size)
-    t = masks_t.reshape(len(masks_t), -1).astype(np.float32)
-    m = masks.reshape(len(masks), -1).astype(np.float32)
-    # |t - m| summed = sum t + sum m - 2 t.m, for every (cloth, angle) pair at once
-    diff = t.sum(1)[None, :] + m.sum(1)[:, None] - 2.0 * (m @ t.T)
-    out = 1.0 - (diff / t.sum(1)[None, :]).min(axis=1)
+    masks = _centred_masks(x, template.faces, pixel, masks_t.shape[-1])
+    out = best_silhouette_similarity(masks, masks_t).numpy()
     return out[0] if single else out
 
 
-def cloth_coverage(vertices: np.ndarray, template: ClothTemplate) -> np.ndarray:
-    """Top-view footprint over the flat area (FlingBot's coverage): `[B, V, 3]` -> `[B]`, `[V, 3]` -> scalar."""
-    return coverage(np.asarray(vertices, dtype=np.float64), template.faces, template.area)
+def cloth_coverage(vertices: np.ndarray, template: ClothTemplate, pixel: float = COVER_PIXEL_M,
+                   extent: float = COVER_EXTENT_M) -> np.ndarray:
+    """Top-view footprint over the flat area (FlingBot's coverage, `eval.silhouette.coverage`) on an
+    `extent` x `extent` m canvas of `pixel` m cells centred at the origin.
+
+    Shapes: vertices `[B, V, 3]` or `[V, 3]` (m) -> `[B]` or scalar.
+    """
+    single = np.ndim(vertices) == 2
+    x = np.asarray(vertices, dtype=np.float64)
+    n = int(round(extent / pixel))
+    footprint = silhouette(x[None] if single else x, template.faces, TopView(n, n, pixel))
+    out = coverage(footprint, pixel, template.area).numpy()
+    return out[0] if single else out

@@ -48,6 +48,7 @@ from trtm_bench.cloth.templates import ClothTemplate, get_template
 from trtm_bench.cloth.tiers import TIERS, simulate_tier
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.errors import InputError
+from trtm_bench.eval.bootstrap import bootstrap_mean
 from trtm_bench.io import atomic_write_json, atomic_write_text
 from trtm_bench.manip.metrics import (
     TARGETS,
@@ -120,24 +121,21 @@ class TrialSpec:
         return "coverage" if self.target == "flat" else "similarity"
 
 
-def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean (NaNs dropped; NaN bounds for fewer than 2 values)."""
-    v = np.asarray(values, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    if len(v) < 2:
-        return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, len(v), size=(n_boot, len(v)))].mean(axis=1)
-    a = (1.0 - level) / 2.0
-    return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
-
-
 def trial_rng(seed: int, tier: str) -> np.random.Generator:
     """The random stream of the trial of `tier` whose cloth seed is `seed` (its recorded seed): the
     sensor noise and the policy's draws, in the order the trial asks for them."""
     if tier not in TIERS:
         raise ValueError(f"trial tier: expected one of {TIERS}, got {tier!r}")
     return np.random.default_rng([int(seed), TIERS.index(tier) + 1, TRIAL_STREAM])
+
+
+def _mean_entry(values: np.ndarray, seed: int) -> dict[str, float]:
+    """Mean of the finite `values` and its bootstrap 95 % interval (`eval.bootstrap.bootstrap_mean`):
+    NaN where no trial has a value, NaN bounds for fewer than 2."""
+    iv = bootstrap_mean(values, seed=seed, min_n=2)
+    nan = float("nan")
+    return {"mean": nan if iv.mean is None else iv.mean, "ci_low": nan if iv.ci_low is None else iv.ci_low,
+            "ci_high": nan if iv.ci_high is None else iv.ci_high}
 
 
 def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
@@ -161,14 +159,11 @@ def summarise(rows: list[dict[str, Any]], spec: TrialSpec) -> dict[str, Any]:
                                if v is not None and np.isfinite(v)), float("nan")) for r in sel]
         for key, column in columns.items():
             vals = np.array([float("nan") if v is None else v for v in column], dtype=np.float64)
-            lo, hi = bootstrap_ci(vals, seed=spec.seed)
-            finite = vals[np.isfinite(vals)]
-            entry[key] = {"mean": float(finite.mean()) if len(finite) else float("nan"), "ci_low": lo, "ci_high": hi}
+            entry[key] = _mean_entry(vals, spec.seed)
         for key in ROBOT_SUMMARY:
             vals = np.array([float(r[key]) for r in sel if isinstance(r.get(key), (bool, int, float))], np.float64)
             if len(vals):
-                lo, hi = bootstrap_ci(vals, seed=spec.seed)
-                entry[key] = {"mean": float(vals.mean()), "ci_low": lo, "ci_high": hi}
+                entry[key] = _mean_entry(vals, spec.seed)
         out["tiers"][tier] = entry
     return out
 

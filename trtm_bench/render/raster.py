@@ -1,4 +1,5 @@
-"""Top-view z-buffer rasteriser of triangle meshes (orthographic camera looking down -z)."""
+"""Top-view z-buffer rasteriser of triangle meshes (orthographic camera looking down -z): heights and
+footprints."""
 
 from __future__ import annotations
 
@@ -78,13 +79,11 @@ def height_map(vertices: np.ndarray, faces: np.ndarray, camera: TopView) -> np.n
     return out[0] if single else out
 
 
-def coverage(vertices: np.ndarray, faces: np.ndarray, flat_area: float, pixel: float = 0.002,
-             extent: float = 1.2) -> np.ndarray:
-    """Top-view footprint area over the flat cloth's area (FlingBot's coverage): `[B]` or scalar.
+def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: TopView) -> np.ndarray:
+    """The top-view footprint: True where a triangle covers the pixel's centre.
 
-    The footprint is rasterised on a `extent` x `extent` m grid of `pixel` m cells centred at the origin.
+    The measures on footprints (coverage, silhouette similarity) are `eval.silhouette`'s.
+
+    Shapes: vertices `[B, V, 3]` or `[V, 3]` (m) -> `[B, H, W]` or `[H, W]` bool.
     """
-    n = int(round(extent / pixel))
-    cam = TopView(n, n, pixel)
-    h = height_map(vertices, faces, cam)
-    return np.isfinite(h).sum(axis=(-2, -1)) * pixel * pixel / flat_area
+    return np.isfinite(height_map(vertices, faces, camera))
