@@ -322,6 +322,8 @@ stages:
       - trtm_bench/io.py
       - trtm_bench/manip/__init__.py
       - trtm_bench/manip/fig5.py
+      - trtm_bench/report/__init__.py
+      - trtm_bench/report/fig5.py
       - data/trials
     metrics:
       - reports/manip_metrics.json:

@@ -7,7 +7,7 @@ import json
 import logging
 
 from trtm_bench.io import atomic_write_json
-from trtm_bench.manip.fig5 import make_fig5
+from trtm_bench.report.fig5 import make_fig5
 
 
 def main() -> None:

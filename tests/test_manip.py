@@ -548,8 +548,9 @@ def test_missing_inputs_are_named(tmp_path, capsys):
 
 
 def test_fig5_table_and_png(tmp_path):
-    from trtm_bench.manip.fig5 import DUAL_METHODS, make_fig5
+    from trtm_bench.manip.fig5 import DUAL_METHODS, fig5_table
     from trtm_bench.manip.trials import TrialSpec, write_tables
+    from trtm_bench.report.fig5 import make_fig5
 
     def rows(spec, values):
         return [{"tier": "drag", "index": i, "sound": True,
@@ -575,6 +576,8 @@ def test_fig5_table_and_png(tmp_path):
     b = table[(table.panel == "b")].sort_values("step")
     assert list(b["mean"].round(3)) == [55.0, 65.0, 75.0, 85.0, 90.0]
     assert (tmp_path / "fig5.png").stat().st_size > 10_000 and (tmp_path / "fig5.csv").exists()
+    # the CSV is the data side's table, as written
+    assert (tmp_path / "fig5.csv").read_text() == fig5_table(tmp_path).to_csv(index=False, float_format="%.3f")
 
     # new runs added to that figure: its bars are kept where the new tree has none of the same method
     new = tmp_path / "new"
@@ -590,6 +593,28 @@ def test_fig5_table_and_png(tmp_path):
     (new / "bad.csv").write_text("panel,target\na,flat\n")
     with pytest.raises(ValueError, match=r"bad\.csv: not a Fig\. 5 table, missing column"):
         make_fig5(new, new / "fig5.png", new / "fig5.csv", base_table=new / "bad.csv")
+    with pytest.raises(ValueError, match="no trial summaries"):
+        fig5_table(tmp_path / "nothing")
+
+
+def test_trial_fig5_verb_draws_the_figure(tmp_path, capsys):
+    from trtm_bench.cli import main as cli_main
+    from trtm_bench.manip.trials import TrialSpec, write_tables
+
+    spec = TrialSpec("single-arm", "ours", tiers=("drag",), count=1)
+    (tmp_path / "single_arm/ours").mkdir(parents=True)
+    write_tables(tmp_path / "single_arm/ours", [{"tier": "drag", "index": 0, "sound": True,
+                                                 **{f"coverage_{k}": 0.5 + 0.1 * k for k in range(5)}}], spec)
+    assert cli_main(["trial", "fig5", "--trials", str(tmp_path), "--out", str(tmp_path / "f.png"),
+                     "--csv", str(tmp_path / "f.csv")]) == 0
+    assert (tmp_path / "f.png").stat().st_size > 10_000 and (tmp_path / "f.csv").exists()
+    assert "ours" in capsys.readouterr().out
+    # no summary under --trials: bad input, one error line, nothing written
+    assert cli_main(["trial", "fig5", "--trials", str(tmp_path / "none"), "--out", str(tmp_path / "g.png"),
+                     "--csv", str(tmp_path / "g.csv")]) == 2
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("error: ") and "no trial summaries" in last
+    assert not (tmp_path / "g.png").exists() and not (tmp_path / "g.csv").exists()
 
 
 def test_summary_keeps_broken_trials_at_their_last_sound_state():

@@ -181,6 +181,7 @@ _COMMANDS = (
     "trtm_bench.gap.cli",             # gap
     "trtm_bench.report.calibration_cli",  # calibrate compare | release-meshes
     "trtm_bench.report.model_card_cli",   # export-model
+    "trtm_bench.report.fig5_cli",     # trial fig5 (after manip.cli, which adds `trial`)
 )
 
 

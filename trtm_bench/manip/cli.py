@@ -1,4 +1,5 @@
-"""`trtm-bench trial ...`: querying lists, baseline training, dual-arm and single-arm trials, Fig. 5."""
+"""`trtm-bench trial ...`: querying lists, baseline training, dual-arm and single-arm trials (`trial fig5`, which
+draws Fig. 5, is `report.fig5_cli`'s: it adds itself to `trial_subcommands`)."""
 
 from __future__ import annotations
 
@@ -216,14 +217,6 @@ def cmd_single_arm(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_fig5(args: argparse.Namespace) -> int:
-    from trtm_bench.manip.fig5 import make_fig5
-
-    table = make_fig5(args.trials, args.out, args.csv, base_table=args.base_table)
-    print(table.to_string(index=False))
-    return 0
-
-
 def _common(p: argparse.ArgumentParser) -> None:
     from trtm_bench.cloth.tiers import TIERS
 
@@ -243,6 +236,13 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-retime", dest="retime", action="store_false",
                    help="with the robot, the cloth keeps the programme's timing (default: the robot's time-scaled clock)")
     p.add_argument("--out", required=True)
+
+
+def trial_subcommands(sub) -> argparse._SubParsersAction:
+    """The subcommands of the `trial` verb that `register` added to `sub` (the `trtm-bench` subparsers),
+    for the verbs of `trial` whose work lives below `manip` (`trial fig5` draws a figure: `report/`)."""
+    trial = sub.choices["trial"]
+    return next(a for a in trial._actions if isinstance(a, argparse._SubParsersAction))
 
 
 def register(sub) -> None:
@@ -298,14 +298,6 @@ def register(sub) -> None:
     _common(sa)
     sa.set_defaults(func=cmd_single_arm)
 
-    f5 = tsub.add_parser("fig5", help="Fig. 5 from the trials' summaries")
-    f5.add_argument("--trials", default="data/trials")
-    f5.add_argument("--out", default="reports/fig5.png")
-    f5.add_argument("--csv", default="reports/fig5.csv")
-    f5.add_argument("--base-table", help="an earlier Fig. 5 CSV: its bars are kept where --trials has none of "
-                                         "the same target and method")
-    f5.set_defaults(func=cmd_fig5)
-
 
 def stage_params(path: str) -> dict:
     """The `manip` section of params.yaml plus `base.profile` and `base.seed`, the profile's counts and
@@ -329,7 +321,8 @@ def stage_params(path: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m trtm_bench.manip.cli trial ...`: the same commands outside the `trtm-bench` console script."""
+    """`python -m trtm_bench.manip.cli trial ...`: the same commands outside the `trtm-bench` console script
+    (all but `trial fig5`, which is `report.fig5_cli`'s)."""
     import logging
 
     from trtm_bench.errors import run_command
