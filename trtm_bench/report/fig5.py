@@ -43,7 +43,8 @@ def draw(table: pd.DataFrame):
             if paper:
                 ax_a.plot(x, paper[0], marker="D", mfc="none", mec="k", ms=7, ls="none",
                           label="paper's value" if t == k == 0 else None)
-    ax_a.legend(fontsize=8, loc="upper right")
+    if ax_a.get_legend_handles_labels()[0]:  # a legend only where a paper marker is labelled
+        ax_a.legend(fontsize=8, loc="upper right")
     ax_a.set_xticks(range(len(PANEL_A_TARGETS)))
     ax_a.set_xticklabels(["flat\n(coverage, 2 flips)", "triangle\n(similarity, 1 flip)",
                           "rectangle\n(similarity, 1 flip)"])
