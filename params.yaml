@@ -83,6 +83,10 @@ manip:
   test_rotations: 8
   checkpoint: data/models/reconstruction/best.pt
   counts: {smoke: 1, cpu: 20, paper: 500}      # crumpled cloths per tier and target
+  # the trials' cloth (crumpling and manipulation): still the model before the calibration, as are the querying
+  # list and the baselines it is compared with; blender_fit / blender_fit run the trials on the calibrated cloth
+  cloth_model: symmetric
+  tier_ranges: paper
   # the rollout extension of ours (policy "rollout"): the list's first `candidates` pairs flipped in the
   # simulator from the mesh in hand (Simu-GT and Simu-RE), each with the trials' fling and with every
   # fling of `variants` (overrides of `fling`), the best outcome the robot carries out cleanly taken;

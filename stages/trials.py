@@ -85,7 +85,8 @@ def main() -> None:
     b, out, models = p["baseline"], Path(args.out), Path(args.baselines)
     seed, count = str(p["seed"]), str(p["count"])
     common = ["--count", count, "--seed", seed, "--template", p["template"], "--noise", str(p["noise"]),
-              "--test-rotations", str(p["test_rotations"])]
+              "--test-rotations", str(p["test_rotations"]), "--cloth-model", str(p.get("cloth_model") or "symmetric"),
+              "--tier-ranges", str(p.get("tier_ranges") or "paper")]
     fling = ["--fling", json.dumps(p.get("fling") or {})]
     checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
     start_or_resume(out, models, fingerprint(p, [Path(args.querying)] + ([checkpoint] if checkpoint else [])))

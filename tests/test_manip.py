@@ -678,3 +678,24 @@ def test_stage_params_take_the_profiles_counts_and_rollout_overrides(tmp_path):
         yaml.safe_dump({"base": {"profile": "paper", "seed": 0}, "manip": manip}, fh)
     with pytest.raises(SystemExit, match="manip.counts"):
         stage_params(str(path))
+
+
+def test_trials_crumple_and_manipulate_the_named_cloth(tmp_path):
+    from trtm_bench.errors import InputError
+    from trtm_bench.manip.trials import TrialSpec
+
+    with pytest.raises(InputError, match="cloth model 'linen'"):
+        TrialSpec(kind="dual-arm", policy="random", cloth_model="linen")
+    with pytest.raises(InputError, match="tier ranges 'wild'"):
+        TrialSpec(kind="dual-arm", policy="random", tier_ranges="wild")
+    first = {}
+    for name, extra in (("before", []), ("calibrated", ["--cloth-model", "blender_fit", "--tier-ranges", "blender_fit"])):
+        out = tmp_path / name
+        assert main(["trial", "dual-arm", "--target", "flat", "--policy", "random", "--count", "1", "--tiers", "drag",
+                     "--no-robot", "--writers", "mcap", *extra, "--out", str(out)]) == 0
+        with open(out / "trials.csv") as fh:
+            first[name] = float(next(csv.DictReader(fh))["coverage_0"])
+        spec = json.loads((out / "spec.json").read_text())
+        assert spec.get("cloth_model") == (None if name == "before" else "blender_fit")
+    # the same seed crumples another cloth: the calibrated one (smaller, lifted higher) covers less
+    assert first["calibrated"] < first["before"]

@@ -120,7 +120,8 @@ def _spec(args: argparse.Namespace, kind: str, target: str):
             extra["tip_levels"] = args.tip_levels
     return TrialSpec(kind=kind, policy=args.policy, target=target, mesh=args.mesh, tiers=args.tiers, count=args.count,
                      seed=args.seed, batch=args.batch, template=args.template, writers=args.writers,
-                     extra=extra, robot=args.robot, retime=args.retime)
+                     extra=extra, robot=args.robot, retime=args.retime, cloth_model=args.cloth_model,
+                     tier_ranges=args.tier_ranges)
 
 
 def _report(out: str, summary: dict) -> None:
@@ -185,7 +186,11 @@ def _dual_arm(args: argparse.Namespace, stack) -> int:
                 from trtm_bench.manip.execution import RobotExecutor
 
                 executor = stack.enter_context(RobotExecutor(retime=args.retime))
-            policy = RolloutQueryingPolicy(lists, args.target, template, ClothSimulator(template), fling,
+            from trtm_bench.cloth.params import cloth_model
+
+            # the rollouts simulate the trials' own cloth
+            policy = RolloutQueryingPolicy(lists, args.target, template,
+                                           ClothSimulator(template, cloth_model(args.cloth_model)), fling,
                                            candidates=args.candidates, executor=executor, variants=args.variant,
                                            partial_levels=args.partial_levels, tip_levels=args.tip_levels)
     elif args.policy == "random":
@@ -230,6 +235,11 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=16, help="cloths simulated together")
     p.add_argument("--template", default="template_square")
+    p.add_argument("--cloth-model", default="symmetric", metavar="NAME",
+                   help="named cloth model of the trials' crumpling and manipulation (cloth/params.py CLOTH_MODELS; "
+                        "default: symmetric, the trials' cloth so far; blender_fit: the calibrated one)")
+    p.add_argument("--tier-ranges", default="paper", metavar="NAME",
+                   help="named tier ranges that crumple the cloths (cloth/tiers.py TIER_RANGES; default: paper)")
     p.add_argument("--writers", type=_words, default=("mcap", "rerun"), help="episode writers (trtm_bench.log)")
     p.add_argument("--no-robot", dest="robot", action="store_false",
                    help="free-floating grippers that follow the programme exactly (default: the YuMi carries it out)")

@@ -45,7 +45,8 @@ from tqdm import tqdm
 from trtm_bench.cloth import actions
 from trtm_bench.cloth.simulator import ClothSimulator
 from trtm_bench.cloth.templates import ClothTemplate, get_template
-from trtm_bench.cloth.tiers import TIERS, simulate_tier
+from trtm_bench.cloth.params import cloth_model
+from trtm_bench.cloth.tiers import TIERS, simulate_tier, tier_ranges
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.errors import InputError
 from trtm_bench.eval.bootstrap import bootstrap_mean
@@ -82,6 +83,9 @@ class TrialSpec:
     tiers: which crumpling tiers; count: trials per tier; batch: cloths simulated together.
     robot: carry out the programmes with the YuMi (else free-floating grippers); retime: with the
     robot, the cloth follows the robot's time-scaled clock (else the programme's own timing).
+    cloth_model / tier_ranges: the named cloth model the trials simulate (crumpling and manipulation) and
+    the tier ranges that crumple it (`cloth.params.CLOTH_MODELS`, `cloth.tiers.TIER_RANGES`; default the
+    trials' cloth so far, symmetric / paper).
     """
 
     kind: str
@@ -97,8 +101,12 @@ class TrialSpec:
     extra: dict[str, Any] = field(default_factory=dict)
     robot: bool = True
     retime: bool = True
+    cloth_model: str = "symmetric"
+    tier_ranges: str = "paper"
 
     def __post_init__(self) -> None:
+        cloth_model(self.cloth_model)  # an unknown name fails here, before any trial
+        tier_ranges(self.tier_ranges)
         if self.kind not in KINDS:
             raise ValueError(f"trial kind: expected one of {KINDS}, got {self.kind!r}")
         if self.target not in TARGETS:
@@ -273,7 +281,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     template = sim.template
     seeds = [TRIAL_SEED_BASE + spec.seed + i for i in indices]
     rngs = [trial_rng(s, tier) for s in seeds]
-    crumpled = simulate_tier(sim, tier, seeds)
+    crumpled = simulate_tier(sim, tier, seeds, ranges=tier_ranges(spec.tier_ranges))
     x = crumpled.vertices.copy()
     rows = [{"kind": spec.kind, "policy": spec.policy, "mesh": spec.mesh, "target": spec.target, "tier": tier,
              "index": i, "seed": s, "sound": True} for i, s in zip(indices, seeds)]
@@ -381,6 +389,9 @@ def _spec_file(out: Path, spec: TrialSpec) -> None:
     mine = {k: v for k, v in asdict(spec).items() if k not in ("count", "extra", "writers", "batch")}
     if not spec.robot:
         mine.pop("retime")  # the programme's own clock either way
+    for key, default in (("cloth_model", "symmetric"), ("tier_ranges", "paper")):
+        if mine[key] == default:
+            mine.pop(key)  # the trials' cloth before these were named: earlier folders resume
     if "candidates" in spec.extra:
         mine["candidates"] = spec.extra["candidates"]  # the rollout policy's pairs per cloth
         mine["variants"] = spec.extra.get("variants", [])  # and the flings it tries through each
@@ -450,7 +461,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
     out.mkdir(parents=True, exist_ok=True)
     _spec_file(out, spec)
     template = get_template(spec.template)
-    sim = sim or ClothSimulator(template)
+    sim = sim or ClothSimulator(template, cloth_model(spec.cloth_model))
     fling = fling or MANIP_FLING
     drag = drag or MANIP_DRAG
     masks = target_masks(template, spec.target)
