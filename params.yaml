@@ -9,7 +9,7 @@ profiles:
   # (lr/lr_decay_every, where given, override the train section's); eval_limit: samples per evaluated source (null: all);
   # tune_steps/tune_epochs: tuning by optimising / by training (Table 2)
   smoke: {count: 30, shard_size: 15, batch: 15, model: tiny, epochs: 2, train_batch: 8, eval_limit: 4,
-          tune_steps: 5, tune_epochs: 1}
+          tune_steps: 2, tune_epochs: 1}
   # cpu: 14 epochs of 5.4k training samples fit the 2 h training budget of 2 cores (11.6 samples/s, bench model);
   # a short schedule wants a larger step than the authors' 200-epoch one, decayed x0.1 after 10 epochs
   cpu: {count: 2000, shard_size: 250, batch: 250, model: cpu, epochs: 14, train_batch: 32, lr: 1.0e-3,
@@ -83,6 +83,8 @@ manip:
   test_rotations: 8
   checkpoint: data/models/reconstruction/best.pt
   counts: {smoke: 1, cpu: 20, paper: 500}      # crumpled cloths per tier and target
+  tiers: {smoke: [drag]}                       # the tiers crumpled, where not all three (smoke: every method and
+                                               # target on one dragged cloth)
   # the trials' cloth (crumpling and manipulation): still the model before the calibration, as are the querying
   # list and the baselines it is compared with; blender_fit / blender_fit run the trials on the calibrated cloth
   cloth_model: symmetric

@@ -87,6 +87,9 @@ def main() -> None:
     common = ["--count", count, "--seed", seed, "--template", p["template"], "--noise", str(p["noise"]),
               "--test-rotations", str(p["test_rotations"]), "--cloth-model", str(p.get("cloth_model") or "symmetric"),
               "--tier-ranges", str(p.get("tier_ranges") or "paper")]
+    tiers = (p.get("tiers") or {}).get(p["profile"])
+    if tiers:
+        common += ["--tiers", ",".join(tiers)]
     fling = ["--fling", json.dumps(p.get("fling") or {})]
     checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
     start_or_resume(out, models, fingerprint(p, [Path(args.querying)] + ([checkpoint] if checkpoint else [])))
