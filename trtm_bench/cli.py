@@ -238,28 +238,37 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--image-size", type=_positive, default=552)
     exp.set_defaults(func=cmd_export)
 
-    tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)")
-    tr.add_argument("--data", default="data/synthetic")
-    tr.add_argument("--out", default="data/models/reconstruction")
+    tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)",
+                        epilog="example: trtm-bench train --data data/synthetic --out data/models/reconstruction "
+                               "--model cpu --epochs 14 --lr 1e-3")
+    tr.add_argument("--data", default="data/synthetic",
+                    help="a generated tier folder or a folder of tiers (default: data/synthetic)")
+    tr.add_argument("--out", default="data/models/reconstruction",
+                    help="run folder: best.pt, last.pt, history.csv (default: data/models/reconstruction)")
     tr.add_argument("--model", "--profile", dest="model", choices=("tiny", "cpu", "paper"), default="cpu",
                     help="the network's preset of model/configs.py (default cpu; --profile is its older name)")
-    tr.add_argument("--epochs", type=_positive, default=30)
-    tr.add_argument("--batch", type=_positive, default=32)
-    tr.add_argument("--lr", type=_rate, default=1e-4)
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--epochs", type=_positive, default=30, help="passes over the training split (default: 30)")
+    tr.add_argument("--batch", type=_positive, default=32, help="samples a step (default: 32)")
+    tr.add_argument("--lr", type=_rate, default=1e-4, help="Adam step size (default: 1e-4, the authors')")
+    tr.add_argument("--seed", type=int, default=0, help="seeds the initialisation and the sample order (default: 0)")
     tr.add_argument("--no-train-aug", action="store_true", help="no random quarter turns")
     tr.add_argument("--no-noise", action="store_true", help="no sensor noise on the training images")
     tr.add_argument("--no-attention", action="store_true", help="vanilla mean instead of learned attention (Eq. 4)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda; under torchrun each process takes cuda:LOCAL_RANK")
     tr.set_defaults(func=cmd_train)
 
-    ab = sub.add_parser("ablation", help="one Table 2 variant: prepare its model and evaluate it")
+    ab = sub.add_parser("ablation", help="one Table 2 variant: prepare its model and evaluate it",
+                        epilog="example: trtm-bench ablation --no-attention --model cpu --epochs 14 --lr 1e-3 "
+                               "--release ../shared/trtm_release --labels data/real")
     which = ab.add_mutually_exclusive_group()
-    for flag, key in (("--no-attention", "no_attention"), ("--no-train-aug", "no_train_aug"),
-                      ("--no-test-aug", "no_test_aug"), ("--tune-train", "tune_training"),
-                      ("--tune-opt", "tune_optimising")):
-        which.add_argument(flag, dest="variant", action="store_const", const=key)
-    ab.add_argument("--data", default="data/synthetic")
+    for flag, key, what in (("--no-attention", "no_attention", "retrain with the mean instead of Eq. 4's attention"),
+                            ("--no-train-aug", "no_train_aug", "retrain without rotations and sensor noise"),
+                            ("--no-test-aug", "no_test_aug", "the reference without 8-rotation test-time selection"),
+                            ("--tune-train", "tune_training", "fine-tune the reference on the real images (no labels)"),
+                            ("--tune-opt", "tune_optimising", "refine each prediction against its own image")):
+        which.add_argument(flag, dest="variant", action="store_const", const=key, help=f"variant {key}: {what}")
+    ab.add_argument("--data", default="data/synthetic",
+                    help="generated set to retrain on and evaluate (default: data/synthetic)")
     ab.add_argument("--reference", default="data/models/reconstruction", help="the synthetic-trained run (best.pt)")
     ab.add_argument("--release", default=None, help="TRTM release root (real images; needed by --tune-train)")
     ab.add_argument("--labels", default=None, help="imported keypoint labels of the real images")
@@ -267,22 +276,27 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--result", default=None, help="evaluation JSON (default data/eval/VARIANT.json)")
     ab.add_argument("--model", "--profile", dest="model", choices=("tiny", "cpu", "paper"), default="cpu",
                     help="the network's preset of model/configs.py (default cpu; --profile is its older name)")
-    ab.add_argument("--epochs", type=_positive, default=30)
-    ab.add_argument("--batch", type=_positive, default=32)
-    ab.add_argument("--lr", type=_rate, default=1e-4)
-    ab.add_argument("--seed", type=int, default=0)
-    ab.add_argument("--tune-steps", type=_positive, default=100, help="steps of tuning by optimising")
-    ab.add_argument("--tune-epochs", type=_positive, default=10, help="epochs of tuning by training")
-    ab.add_argument("--limit", type=_positive, default=None, help="evaluate at most N samples per source")
+    ab.add_argument("--epochs", type=_positive, default=30, help="epochs of a retrained variant (default: 30)")
+    ab.add_argument("--batch", type=_positive, default=32, help="samples a training step (default: 32)")
+    ab.add_argument("--lr", type=_rate, default=1e-4, help="Adam step size of a retrained variant (default: 1e-4)")
+    ab.add_argument("--seed", type=int, default=0, help="seeds training and tuning (default: 0)")
+    ab.add_argument("--tune-steps", type=_positive, default=100, help="steps of tuning by optimising (default: 100)")
+    ab.add_argument("--tune-epochs", type=_positive, default=10, help="epochs of tuning by training (default: 10)")
+    ab.add_argument("--limit", type=_positive, default=None,
+                    help="evaluate at most N samples per source (default: all)")
     ab.set_defaults(func=cmd_ablation)
 
-    rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)")
-    rec.add_argument("input")
+    rec = sub.add_parser("reconstruct", help="meshes from depth images (a PNG or a folder of *depth.png)",
+                         epilog="example: trtm-bench reconstruct ../shared/trtm_release/template_square/real/test "
+                                "--checkpoint data/models/reconstruction/best.pt --out meshes")
+    rec.add_argument("input", help="a depth PNG, or a folder searched for *depth.png (its tree is mirrored)")
     rec.add_argument("--checkpoint", required=True,
                      help="the network: a best.pt of `trtm-bench train`, or a model folder of `trtm-bench "
                           "export-model` (or its model.safetensors)")
-    rec.add_argument("--out", required=True)
-    rec.add_argument("--no-test-aug", action="store_true", help="no 8-rotation test-time selection")
+    rec.add_argument("--out", required=True, help="folder for each image's mesh (.obj) and the authors' .txt (x y z visible, template units), "
+                          "written whole or not at all")
+    rec.add_argument("--no-test-aug", action="store_true",
+                     help="no 8-rotation test-time selection (default: the authors' selection)")
     rec.set_defaults(func=cmd_reconstruct)
 
     for module in _COMMANDS:
