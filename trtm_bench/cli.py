@@ -193,16 +193,22 @@ def build_parser() -> argparse.ArgumentParser:
                         help="log at INFO level, and show the traceback of a bad-input error")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    gen = sub.add_parser("generate", help="simulate one tier of crumpled cloths into checksummed shards")
-    gen.add_argument("--tier", required=True, choices=("drag", "fold", "drop"))
-    gen.add_argument("--count", type=_count, required=True)
-    gen.add_argument("--out", required=True)
-    gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--shard", type=_job, default=(0, 1), help="I/K: make only shards with index %% K == I")
-    gen.add_argument("--shard-size", type=_positive, default=64)
-    gen.add_argument("--batch", type=_positive, default=32, help="cloths simulated together")
-    gen.add_argument("--template", choices=sorted(TEMPLATES), default="template_square")
-    gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (default: registered defaults)")
+    gen = sub.add_parser("generate", help="simulate one tier of crumpled cloths into checksummed shards",
+                         epilog="example: trtm-bench generate --tier fold --count 2000 --out data/synthetic/fold "
+                                "--shard-size 250 --batch 250")
+    gen.add_argument("--tier", required=True, choices=("drag", "fold", "drop"),
+                     help="one-time drag, two folds or one-time drop (the paper's three tiers)")
+    gen.add_argument("--count", type=_count, required=True, help="samples of the tier")
+    gen.add_argument("--out", required=True, help="tier folder for the shards and manifest.json (resumed)")
+    gen.add_argument("--seed", type=int, default=0, help="base seed; each sample's own seed follows from it (default: 0)")
+    gen.add_argument("--shard", type=_job, default=(0, 1),
+                     help="I/K: make only shards with index %% K == I, for K jobs (default: 0/1, all)")
+    gen.add_argument("--shard-size", type=_positive, default=64, help="samples a shard (default: 64)")
+    gen.add_argument("--batch", type=_positive, default=32,
+                     help="cloths simulated together; the bytes do not depend on it (default: 32)")
+    gen.add_argument("--template", choices=sorted(TEMPLATES), default="template_square",
+                     help="the cloth (default: template_square, 0.3 m x 0.3 m, 21 x 21 vertices)")
+    gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (instead of the named cloth model)")
     gen.add_argument("--cloth-model", default=None, metavar="NAME",
                      help="a named cloth model of cloth/params.py CLOTH_MODELS (default: blender_fit, calibrated "
                           "towards the authors' Blender samples, unless --cloth-params or --extension is given; "
@@ -212,11 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "the blender_fit cloth model; paper: our first reading of the paper's Sec. III-A)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
-    gen.add_argument("--device", default="cpu")
-    gen.add_argument("--image-size", type=_positive, default=224, help="side of the registered depth images, px")
+    gen.add_argument("--device", default="cpu", help="simulator device: cpu (the kernel) or cuda (default: cpu)")
+    gen.add_argument("--image-size", type=_positive, default=224,
+                     help="side of the registered depth images, px (default: 224, the network's input)")
     gen.add_argument("--executor", choices=("local", "ray"), default="local",
-                     help="ray: shards as Ray tasks (local Ray, or --ray-address for a cluster)")
-    gen.add_argument("--ray-address", default=None)
+                     help="ray: shards as Ray tasks (local Ray, or --ray-address for a cluster; default: local)")
+    gen.add_argument("--ray-address", default=None, help="address of a Ray cluster (default: a local Ray)")
     gen.add_argument("--ray-workers", type=_positive, default=None, help="CPUs of a local Ray (default: all)")
     gen.set_defaults(func=cmd_generate)
 
@@ -224,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "beside the authors' Blender samples")
     st.add_argument("src", help="a generated tier folder or a folder of tiers")
     st.add_argument("--release", default=None, help="the authors' release folder (its template_square/simu/SPLIT)")
-    st.add_argument("--split", default="test")
+    st.add_argument("--split", default="test", help="the release's split of Blender samples (default: test)")
     st.add_argument("--json", default=None, help="also write the statistics here as JSON")
     st.add_argument("--md", default=None, help="also write the table here as markdown")
     st.set_defaults(func=cmd_stats)
@@ -232,10 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
     exp = sub.add_parser("export", help="write generated samples in another layout")
     exp.add_argument("--format", choices=("trtm",), default="trtm", help="trtm: the authors' release layout")
     exp.add_argument("src", help="a generated tier folder or a folder of tiers")
-    exp.add_argument("out")
-    exp.add_argument("--cloth", default="template_square")
-    exp.add_argument("--split", default="train")
-    exp.add_argument("--image-size", type=_positive, default=552)
+    exp.add_argument("out", help="folder of the authors' layout (<cloth>/simu/<split>/...)")
+    exp.add_argument("--cloth", default="template_square", help="cloth folder name (default: template_square)")
+    exp.add_argument("--split", default="train", help="split folder name (default: train)")
+    exp.add_argument("--image-size", type=_positive, default=552,
+                     help="side of the written depth PNGs, px (default: 552, the release's Blender images)")
     exp.set_defaults(func=cmd_export)
 
     tr = sub.add_parser("train", help="train the reconstruction GNN (resumes from OUT/last.pt)",
