@@ -185,6 +185,49 @@ _COMMANDS = (
 )
 
 
+# One example a verb, shown under its --help (verbs that set their own epilog keep it).
+R = "../shared/trtm_release"
+EXAMPLES = {
+    "stats": "trtm-bench stats data/synthetic --release ../shared/trtm_release --md reports/dataset_stats.md",
+    "export": "trtm-bench export --format trtm data/synthetic/drop out/trtm --cloth template_square --split train",
+    "import-labels": f"trtm-bench import-labels --format coco labels/real/template_square.json "
+                     f"--images {R}/template_square/real/test --out data/real/template_square",
+    "propose-labels": f"trtm-bench propose-labels --images {R}/template_square/real/test --out proposals.json",
+    "publish": "trtm-bench publish data/synthetic data/published",
+    "card": "trtm-bench card --out data/README.md",
+    "trial querying": "trtm-bench trial querying --out data/manip/querying.json",
+    "trial train": "trtm-bench trial train --baseline value-net --samples 256 --epochs 40 --out data/manip/baselines/value_net.pt",
+    "trial dual-arm": "trtm-bench trial dual-arm --target triangle --count 20 --out data/trials/dual_arm/triangle/gt",
+    "trial single-arm": "trtm-bench trial single-arm --policy ours --count 20 --out data/trials/single_arm/ours",
+    "trial fig5": "trtm-bench trial fig5 --trials data/trials --out reports/fig5.png --csv reports/fig5.csv",
+    "robot urdf": "trtm-bench robot urdf --out yumi.urdf",
+    "robot check": "trtm-bench robot check --trials 20 --json reports/robot_check.json",
+    "robot place": "trtm-bench robot place --x=-0.45,-0.40 --trials 30",
+    "view": "trtm-bench view data/trials/dual_arm/flat/gt/episodes/drag/00000",
+    "episodes": "trtm-bench episodes data/trials --csv episodes.csv",
+    "evaluate": f"trtm-bench evaluate --checkpoint data/models/reconstruction/best.pt --variant synthetic_trained "
+                f"--synthetic data/synthetic --release {R} --labels data/real --out data/eval/synthetic_trained.json",
+    "report tables": "trtm-bench report tables --results data/eval --out reports",
+    "calibrate compare": "trtm-bench calibrate compare data/synthetic --measured data/calibration/blender "
+                         "--out reports/calibration",
+    "calibrate release-meshes": f"trtm-bench calibrate release-meshes {R} data/calibration/blender",
+    "export-model": "trtm-bench export-model data/models/reconstruction/best.pt model --eval data/eval/synthetic_trained.json",
+    "bench sim": "trtm-bench bench sim --json reports/bench_sim.json",
+    "bench generate": "trtm-bench bench generate --samples 32 --batch 32 --json reports/bench_generate.json",
+    "bench model": "trtm-bench bench model --configs cpu,paper --json reports/bench_model.json",
+}
+
+
+def verb_parsers(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """(verb path, parser) of every leaf verb under `parser`, e.g. (("trial", "dual-arm"), ...)."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+        return
+    for name, p in subs[0].choices.items():
+        yield from verb_parsers(p, path + (name,))
+
+
 def build_parser() -> argparse.ArgumentParser:
     from trtm_bench.cloth.templates import TEMPLATES
 
@@ -315,11 +358,12 @@ def build_parser() -> argparse.ArgumentParser:
     b_sim = bench_sub.add_parser("sim", help="simulator episodes/s vs pybullet, MuJoCo, Blender")
     b_sim.add_argument("--json", help="write the full report here")
     b_sim.add_argument("--batch", type=_ints, default=(1, 64, 512), help="batch sizes (default 1,64,512)")
-    b_sim.add_argument("--episodes", type=_words, default=("drop", "fold"))
+    b_sim.add_argument("--episodes", type=_words, default=("drop", "fold"),
+                       help="episodes run in every engine, comma-separated (default: drop,fold)")
     b_sim.add_argument("--peers", type=_words, default=("pybullet", "mujoco"),
                        help="peer engines to run (default pybullet,mujoco; empty string for none)")
     b_sim.add_argument("--blender-python", help="a Python with bpy (its own virtual environment)")
-    b_sim.add_argument("--device", default="cpu")
+    b_sim.add_argument("--device", default="cpu", help="our simulator's device (default: cpu)")
     b_sim.set_defaults(func=cmd_bench_sim)
     b_gen = bench_sub.add_parser("generate", help="dataset samples/s per tier, render ms, projected hours")
     b_gen.add_argument("--json", help="write the full report here")
@@ -327,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="cloths simulated together (a profile of params.yaml with a larger batch is also "
                             "measured at its own)")
     b_gen.add_argument("--samples", type=_positive, default=None, help="samples per tier (default: one batch)")
-    b_gen.add_argument("--image-size", type=_positive, default=224)
-    b_gen.add_argument("--device", default="cpu")
+    b_gen.add_argument("--image-size", type=_positive, default=224, help="side of the rendered images, px (default: 224)")
+    b_gen.add_argument("--device", default="cpu", help="simulator device (default: cpu)")
     b_gen.add_argument("--breakdown", action="store_true",
                        help="also split each tier's kernel time into the parts of a frame (processor cycles: list checks, "
                             "rebuilds, constraints, contacts, ...)")
@@ -346,11 +390,15 @@ def build_parser() -> argparse.ArgumentParser:
     b_gen.set_defaults(func=cmd_bench_generate)
     b_mod = bench_sub.add_parser("model", help="reconstruction ms per image and training samples/s")
     b_mod.add_argument("--json", help="write the full report here")
-    b_mod.add_argument("--configs", type=_words, default=("cpu", "paper"))
-    b_mod.add_argument("--batch", type=_ints, default=(1, 32))
-    b_mod.add_argument("--reps", type=_positive, default=5)
-    b_mod.add_argument("--device", default="cpu")
+    b_mod.add_argument("--configs", type=_words, default=("cpu", "paper"),
+                       help="model presets of model/configs.py, comma-separated (default: cpu,paper)")
+    b_mod.add_argument("--batch", type=_ints, default=(1, 32), help="batch sizes, comma-separated (default: 1,32)")
+    b_mod.add_argument("--reps", type=_positive, default=5, help="timed repetitions of each (default: 5)")
+    b_mod.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     b_mod.set_defaults(func=cmd_bench_model)
+    for path, p in verb_parsers(parser):
+        if not p.epilog and " ".join(path) in EXAMPLES:
+            p.epilog = "example: " + EXAMPLES[" ".join(path)]
     return parser
 
 

@@ -54,7 +54,7 @@ def register(sub) -> None:
     ev.add_argument("--release-split", default="test", help="split folder of the release (default test)")
     ev.add_argument("--sources", type=_sources, default=None, help="comma-separated columns (default all)")
     ev.add_argument("--image-size", type=int, default=None, help="release images at this size (default native)")
-    ev.add_argument("--batch", type=int, default=8)
+    ev.add_argument("--batch", type=int, default=8, help="images through the network together (default: 8)")
     ev.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     ev.add_argument("--xyz-sum", action="store_true",
                     help="position errors as Eq. 9 reads, |dx| + |dy| + |dz| per point (3x the default, which "

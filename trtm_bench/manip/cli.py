@@ -232,9 +232,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    "or a model folder of `trtm-bench export-model`")
     p.add_argument("--noise", default="two_scale", help="sensor noise on the observation (render.sensor name)")
     p.add_argument("--test-rotations", type=int, default=8, help="8: the authors' test-time selection; 1: plain")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch", type=int, default=16, help="cloths simulated together")
-    p.add_argument("--template", default="template_square")
+    p.add_argument("--seed", type=int, default=0, help="seeds the crumpled cloths and the policies (default: 0)")
+    p.add_argument("--batch", type=int, default=16, help="cloths simulated together (default: 16)")
+    p.add_argument("--template", default="template_square", help="the cloth (default: template_square)")
     p.add_argument("--cloth-model", default="symmetric", metavar="NAME",
                    help="named cloth model of the trials' crumpling and manipulation (cloth/params.py CLOTH_MODELS; "
                         "default: symmetric, the trials' cloth so far; blender_fit: the calibrated one)")
@@ -245,7 +245,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="free-floating grippers that follow the programme exactly (default: the YuMi carries it out)")
     p.add_argument("--no-retime", dest="retime", action="store_false",
                    help="with the robot, the cloth keeps the programme's timing (default: the robot's time-scaled clock)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="trials folder: trials.csv, summary.json, spec.json, episodes/ (resumed)")
 
 
 def trial_subcommands(sub) -> argparse._SubParsersAction:
@@ -261,8 +261,8 @@ def register(sub) -> None:
     tsub = trial.add_subparsers(dest="trial_command", required=True)
 
     q = tsub.add_parser("querying", help="querying lists from flips of the canonical cloth through every group pair")
-    q.add_argument("--out", default=DEFAULT_QUERYING)
-    q.add_argument("--template", default="template_square")
+    q.add_argument("--out", default=DEFAULT_QUERYING, help=f"the querying lists, JSON (default: {DEFAULT_QUERYING})")
+    q.add_argument("--template", default="template_square", help="the cloth (default: template_square)")
     q.add_argument("--groups", type=_groups, default=None, help="only pairs among these groups (default: all 25)")
     q.add_argument("--tolerance", type=float, default=0.03, help="similarity band of one level")
     q.add_argument("--fling", help='JSON overrides of the fling, e.g. {"swing_speed": 0.6}')
@@ -272,16 +272,20 @@ def register(sub) -> None:
     q.set_defaults(func=cmd_querying)
 
     tr = tsub.add_parser("train", help="train a baseline in the simulator (value-net or vcd)")
-    tr.add_argument("--baseline", choices=("value-net", "vcd"), required=True)
-    tr.add_argument("--samples", type=int, default=256, help="simulated actions to learn from")
-    tr.add_argument("--epochs", type=int, default=40)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--template", default="template_square")
-    tr.add_argument("--out", required=True)
+    tr.add_argument("--baseline", choices=("value-net", "vcd"), required=True,
+                    help="value-net: FlingBot-style pair values from images; vcd: a learned dynamics model for "
+                         "random-shooting drags")
+    tr.add_argument("--samples", type=int, default=256, help="simulated actions to learn from (default: 256)")
+    tr.add_argument("--epochs", type=int, default=40, help="passes over those samples (default: 40)")
+    tr.add_argument("--seed", type=int, default=0, help="seeds the simulated samples and training (default: 0)")
+    tr.add_argument("--template", default="template_square", help="the cloth (default: template_square)")
+    tr.add_argument("--out", required=True, help="the trained baseline, .pt (weights only)")
     tr.set_defaults(func=cmd_train)
 
     da = tsub.add_parser("dual-arm", help="grasp-hang-and-flip trials towards a target")
-    da.add_argument("--target", choices=("flat", "triangle", "rectangle"), required=True)
+    da.add_argument("--target", choices=("flat", "triangle", "rectangle"), required=True,
+                    help="flat: two flips, scored by coverage; triangle / rectangle: one flip, scored by silhouette "
+                         "similarity")
     da.add_argument("--policy", choices=("ours", "rollout", "random", "value-net"), default="ours",
                     help="rollout: the list's first --candidates pairs flipped in the simulator from the mesh in "
                          "hand, the best outcome taken (an extension of ours)")
@@ -295,15 +299,19 @@ def register(sub) -> None:
     da.add_argument("--tip-levels", type=int, default=0,
                     help="--policy rollout: also try the pairs of the list's first N levels pinched at the groups' "
                          "tips (a corner group at its corner; 0: none)")
-    da.add_argument("--querying", default=DEFAULT_QUERYING)
-    da.add_argument("--value-net", default=DEFAULT_VALUE_NET)
+    da.add_argument("--querying", default=DEFAULT_QUERYING,
+                    help=f"querying lists of `trial querying` (default: {DEFAULT_QUERYING})")
+    da.add_argument("--value-net", default=DEFAULT_VALUE_NET,
+                    help=f"--policy value-net: the baseline of `trial train` (default: {DEFAULT_VALUE_NET})")
     da.add_argument("--fling", help='JSON overrides of the fling (default: the manip fling, querying.MANIP_FLING)')
     _common(da)
     da.set_defaults(func=cmd_dual_arm)
 
     sa = tsub.add_parser("single-arm", help="single-arm flattening trials (4 drags)")
-    sa.add_argument("--policy", choices=("ours", "vcd"), default="ours")
-    sa.add_argument("--vcd", default=DEFAULT_VCD)
+    sa.add_argument("--policy", choices=("ours", "vcd"), default="ours",
+                    help="ours: drag the visible group farthest from its target; vcd: random shooting on the "
+                         "learned dynamics (default: ours)")
+    sa.add_argument("--vcd", default=DEFAULT_VCD, help=f"--policy vcd: the model of `trial train` (default: {DEFAULT_VCD})")
     sa.add_argument("--shots", type=int, default=100, help="random-shooting samples per drag (vcd)")
     _common(sa)
     sa.set_defaults(func=cmd_single_arm)

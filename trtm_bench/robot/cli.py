@@ -224,10 +224,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     urdf.set_defaults(func=cmd_urdf)
 
     check = rsub.add_parser("check", help="random actions on a flat cloth: reach, limits, time scale, collisions")
-    check.add_argument("--action", choices=("fling", "pick_place"), default="fling")
-    check.add_argument("--trials", type=int, default=10)
-    check.add_argument("--seed", type=int, default=0)
-    check.add_argument("--template", default="template_square")
+    check.add_argument("--action", choices=("fling", "pick_place"), default="fling",
+                       help="dual-arm fling or single-arm pick-and-place programmes (default: fling)")
+    check.add_argument("--trials", type=int, default=10, help="random actions checked (default: 10)")
+    check.add_argument("--seed", type=int, default=0, help="seeds the random actions (default: 0)")
+    check.add_argument("--template", default="template_square", help="the cloth (default: template_square)")
     check.add_argument("--min-pick-distance", type=float, default=0.15,
                        help="fling picks at least this far apart, m (closer grippers collide)")
     check.add_argument("--json", help="write the full report (per-trial metrics and messages) here")
@@ -237,7 +238,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     place = rsub.add_parser("place", help="workspace reach of random actions for several body positions")
     place.add_argument("--x", type=_floats, default=[-0.55, -0.45, -0.40, -0.35, -0.25],
                        help="body x positions to try, m, comma-separated")
-    place.add_argument("--trials", type=int, default=30)
-    place.add_argument("--seed", type=int, default=0)
+    place.add_argument("--trials", type=int, default=30, help="random actions per body position (default: 30)")
+    place.add_argument("--seed", type=int, default=0, help="seeds the random actions (default: 0)")
     place.add_argument("--json", help="write the rows here")
     place.set_defaults(func=cmd_place)
