@@ -186,13 +186,13 @@ _COMMANDS = (
 
 
 # One example a verb, shown under its --help (verbs that set their own epilog keep it).
-R = "../shared/trtm_release"
+_RELEASE = "../shared/trtm_release"  # where the examples find the authors' release
 EXAMPLES = {
     "stats": "trtm-bench stats data/synthetic --release ../shared/trtm_release --md reports/dataset_stats.md",
     "export": "trtm-bench export --format trtm data/synthetic/drop out/trtm --cloth template_square --split train",
     "import-labels": f"trtm-bench import-labels --format coco labels/real/template_square.json "
-                     f"--images {R}/template_square/real/test --out data/real/template_square",
-    "propose-labels": f"trtm-bench propose-labels --images {R}/template_square/real/test --out proposals.json",
+                     f"--images {_RELEASE}/template_square/real/test --out data/real/template_square",
+    "propose-labels": f"trtm-bench propose-labels --images {_RELEASE}/template_square/real/test --out proposals.json",
     "publish": "trtm-bench publish data/synthetic data/published",
     "card": "trtm-bench card --out data/README.md",
     "trial querying": "trtm-bench trial querying --out data/manip/querying.json",
@@ -206,11 +206,11 @@ EXAMPLES = {
     "view": "trtm-bench view data/trials/dual_arm/flat/gt/episodes/drag/00000",
     "episodes": "trtm-bench episodes data/trials --csv episodes.csv",
     "evaluate": f"trtm-bench evaluate --checkpoint data/models/reconstruction/best.pt --variant synthetic_trained "
-                f"--synthetic data/synthetic --release {R} --labels data/real --out data/eval/synthetic_trained.json",
+                f"--synthetic data/synthetic --release {_RELEASE} --labels data/real --out data/eval/synthetic_trained.json",
     "report tables": "trtm-bench report tables --results data/eval --out reports",
     "calibrate compare": "trtm-bench calibrate compare data/synthetic --measured data/calibration/blender "
                          "--out reports/calibration",
-    "calibrate release-meshes": f"trtm-bench calibrate release-meshes {R} data/calibration/blender",
+    "calibrate release-meshes": f"trtm-bench calibrate release-meshes {_RELEASE} data/calibration/blender",
     "export-model": "trtm-bench export-model data/models/reconstruction/best.pt model --eval data/eval/synthetic_trained.json",
     "bench sim": "trtm-bench bench sim --json reports/bench_sim.json",
     "bench generate": "trtm-bench bench generate --samples 32 --batch 32 --json reports/bench_generate.json",

@@ -151,6 +151,10 @@ class _Values:
         self.sigma2 += float(np.sum(sigma2))
         self.spread2 += float(np.sum(spread2))
 
+    def merge(self, other: _Values) -> None:
+        self.z2 += other.z2; self.n += other.n; self.r2 += other.r2
+        self.sigma2 += other.sigma2; self.spread2 += other.spread2
+
     def record(self, alpha: float) -> dict[str, Any]:
         if not self.n:
             return {"values": 0}
@@ -160,11 +164,6 @@ class _Values:
                 "residual_rms_m": math.sqrt(self.r2 / self.n), "noise_rms_m": math.sqrt(self.sigma2 / self.n),
                 "spread_rms_m": math.sqrt(self.spread2 / self.n),
                 "rejects": bool(p < alpha and ratio > MATERIAL_RATIO)}
-
-
-def _spread2(stack: np.ndarray) -> np.ndarray:
-    """Variance over the first axis (the model and its ensemble)."""
-    return np.var(stack, axis=0)
 
 
 def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Prediction], episode_ids: list[str],
@@ -200,7 +199,7 @@ def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Pred
         meas = obs.heights
         seen = np.isfinite(meas) & np.isfinite(stack).all(axis=0)
         inside = erode(np.isfinite(meas), EDGE_PX) & erode(np.isfinite(stack), EDGE_PX).all(axis=0) & seen
-        s2 = _spread2(np.where(np.isfinite(stack), stack, 0.0))
+        s2 = np.var(np.where(np.isfinite(stack), stack, 0.0), axis=0)
         dist = scorer.cam_h[:, None, None] - np.where(np.isfinite(meas), meas, 0.0)
         sigma = depth_sigma_m + spec.noise_b * dist ** 2
         z_img = np.full(meas.shape, np.nan)
@@ -218,7 +217,7 @@ def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Pred
         white = whiteness(z_img, alpha)
     if keypoint_sigma_m is not None:
         kp_pred = np.stack([p.vertices[:, scorer.keypoints] for p in [pred] + members])
-        kp_s2 = _spread2(kp_pred)
+        kp_s2 = np.var(kp_pred, axis=0)
         for i in range(n):
             if failed[i]:
                 continue
@@ -230,7 +229,7 @@ def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Pred
                 rt = obs.tracks[i] - tr[0]
                 okt = np.isfinite(rt).all(axis=-1)
                 per[i]["tracks"].add(rt[okt].ravel(), np.full(rt[okt].size, keypoint_sigma_m ** 2),
-                                     _spread2(tr)[okt].ravel())
+                                     np.var(tr, axis=0)[okt].ravel())
     n_tests = max(1, sum(1 for i in range(n) for o in OBSERVABLES if per[i][o].n))
     episodes = []
     for i in range(n):
@@ -256,8 +255,7 @@ def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Pred
         total = _Values()
         for i in range(n):
             if not failed[i]:
-                v = per[i][o]
-                total.z2 += v.z2; total.n += v.n; total.r2 += v.r2; total.sigma2 += v.sigma2; total.spread2 += v.spread2
+                total.merge(per[i][o])
         overall[o] = total.record(alpha)
     if white is not None and overall["depth"].get("values"):
         overall["depth"]["whiteness"] = white
