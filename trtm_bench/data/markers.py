@@ -283,7 +283,7 @@ def propose_labels(images_dir: str | Path, out_file: str | Path, cloth: str, pro
     from tqdm import tqdm
 
     from trtm_bench.data.images import read_rgb
-    from trtm_bench.data.labels import _index_images
+    from trtm_bench.data.labels.check import _index_images
 
     images_dir = Path(images_dir)
     available = _index_images(images_dir)
