@@ -165,7 +165,7 @@ stages:
         - trtm_bench/io.py
         - trtm_bench/model
         - trtm_bench/render
-        - ${item.checkpoint}
+        - ${train.checkpoint}
         - data/synthetic/drag
         - data/synthetic/fold
         - data/synthetic/drop
@@ -173,6 +173,7 @@ stages:
       params:
         - base
         - profiles
+        - train.checkpoint
         - evaluate
       outs:
         - data/eval/${key}.json
@@ -307,6 +308,7 @@ stages:
       - data/models/reconstruction
     params:
       - base
+      - train.checkpoint
       - manip
     outs:
       - data/trials:

@@ -40,6 +40,9 @@ train:
   keypoint_weight: 0.1   # L1(vertices) + 0.1 L1(keypoints), the authors' released loss
   augment: true
   noise: two_scale       # the authors' training noise on cloth pixels (render/sensor.py); null for none
+  # the best model of the train stage (best.pt in its run folder, the folder dvc.yaml names as its out), which
+  # evaluate and the trials read
+  checkpoint: data/models/reconstruction/best.pt
 
 import_real:
   release: ../shared/trtm_release   # the authors' release layout; a missing folder is reported, not fatal
@@ -57,7 +60,8 @@ evaluate:
   batch: 8
   limit: null
   variants:
-    synthetic_trained: {checkpoint: data/models/reconstruction/best.pt, test_aug: true}
+    # each evaluates train.checkpoint; test_aug: the 8-rotation test-time selection
+    synthetic_trained: {test_aug: true}
 
 calibration:
   # the generated set beside the authors' Blender samples (evaluate.release), on seeded halves of them
@@ -81,7 +85,6 @@ manip:
   fling: {swing_speed: 0.6}        # m/s; faster swings break the lay-down of a flat cloth
   noise: two_scale                 # sensor noise on the observation of Simu-RE
   test_rotations: 8
-  checkpoint: data/models/reconstruction/best.pt
   counts: {smoke: 1, cpu: 20, paper: 500}      # crumpled cloths per tier and target
   tiers: {smoke: [drag]}                       # the tiers crumpled, where not all three (smoke: every method and
                                                # target on one dragged cloth)

@@ -25,10 +25,10 @@ def main() -> None:
         base, ev = params["base"], params["evaluate"]
         profile = params["profiles"][base["profile"]]
         variant = ev["variants"][args.variant]
-        checkpoint = variant["checkpoint"]
+        checkpoint = params["train"]["checkpoint"]
     except (KeyError, TypeError) as exc:
         raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, "
-                         f"evaluate.variants.{args.variant}.checkpoint)") from None
+                         f"evaluate.variants.{args.variant}, train.checkpoint)") from None
     # a profile may cap the samples per source (smoke runs); evaluate.limit otherwise
     limit = profile.get("eval_limit", ev.get("limit"))
     labels = ev.get("labels")
