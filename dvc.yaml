@@ -7,6 +7,7 @@ stages:
         - stages/generate.py
         - trtm_bench/__init__.py
         - trtm_bench/cloth
+        - trtm_bench/config.py
         - trtm_bench/data
         - trtm_bench/errors.py
         - trtm_bench/gap
@@ -27,6 +28,7 @@ stages:
       - stages/look.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/eval/__init__.py
@@ -58,6 +60,7 @@ stages:
       - stages/publish.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/io.py
@@ -76,6 +79,7 @@ stages:
       - stages/calibration.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/eval
@@ -107,6 +111,7 @@ stages:
       - stages/train.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/io.py
@@ -139,6 +144,7 @@ stages:
       - stages/import_real.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/io.py
@@ -159,6 +165,7 @@ stages:
         - stages/evaluate.py
         - trtm_bench/__init__.py
         - trtm_bench/cloth
+        - trtm_bench/config.py
         - trtm_bench/data
         - trtm_bench/errors.py
         - trtm_bench/eval
@@ -186,6 +193,7 @@ stages:
         - stages/ablation.py
         - trtm_bench/__init__.py
         - trtm_bench/cloth
+        - trtm_bench/config.py
         - trtm_bench/data
         - trtm_bench/errors.py
         - trtm_bench/eval
@@ -213,6 +221,7 @@ stages:
       - stages/report.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/eval
@@ -343,6 +352,7 @@ stages:
       - stages/gap.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/eval/__init__.py
@@ -378,6 +388,7 @@ stages:
       - stages/gap_downstream.py
       - trtm_bench/__init__.py
       - trtm_bench/cloth
+      - trtm_bench/config.py
       - trtm_bench/data
       - trtm_bench/errors.py
       - trtm_bench/eval

@@ -41,7 +41,7 @@ train:
   augment: true
   noise: two_scale       # the authors' training noise on cloth pixels (render/sensor.py); null for none
   # the best model of the train stage (best.pt in its run folder, the folder dvc.yaml names as its out), which
-  # evaluate and the trials read
+  # evaluate, ablation, gap_downstream and the trials read
   checkpoint: data/models/reconstruction/best.pt
 
 import_real:

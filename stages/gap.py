@@ -12,8 +12,8 @@ import argparse
 import logging
 from pathlib import Path
 
-import yaml
-
+from trtm_bench.config import load_params
+from trtm_bench.errors import run_script
 from trtm_bench.gap.cli import run_gap
 from trtm_bench.gap.measured import write_unpaired_from_release
 
@@ -23,20 +23,15 @@ def main() -> None:
     parser.add_argument("--params", default="params.yaml")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    with open(args.params) as fh:
-        params = yaml.safe_load(fh) or {}
-    gap = params.get("gap") or {}
-    seed = int((params.get("base") or {}).get("seed", 0))
-    measured = gap.get("measured_dir")
+    params = load_params(args.params)
+    gap = params.gap
+    measured = gap.measured_dir
     if not measured:
-        measured = gap.get("measured", "data/gap/real")
-        write_unpaired_from_release(gap.get("release", "../shared/trtm_release"), measured,
-                                    gap.get("cloth", "template_square"))
-    causes = gap.get("causes")
-    run_gap(Path(measured), Path(gap.get("out", "reports/gap")), causes=list(causes) if causes else None, seed=seed,
-            alpha=float(gap.get("alpha", 0.05)), grid_n=int(gap.get("grid_n", 5)), n_sim=int(gap.get("n_sim", 24)),
-            image_px=int(gap.get("image_px", 180)), device=str(gap.get("device", "cpu")))
+        measured = gap.measured
+        write_unpaired_from_release(gap.release, measured, gap.cloth)
+    run_gap(Path(measured), Path(gap.out), causes=list(gap.causes) if gap.causes else None, seed=params.base.seed,
+            alpha=gap.alpha, grid_n=gap.grid_n, n_sim=gap.n_sim, image_px=gap.image_px, device=gap.device)
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

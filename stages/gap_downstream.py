@@ -3,8 +3,9 @@
 and of the extended simulator, both scored on the measured images by label-free pixel losses.
 
 Reads `gap.downstream` (per-profile `counts` and `epochs`, `sources`), `gap.out` (where
-extension.yaml is), `evaluate.release`, `generate.image_size` and the training settings of the
-active profile. Writes data/gap/downstream/ and reports/gap/downstream.{json,md}.
+extension.yaml is), `evaluate.release`, `generate.image_size`, `train.checkpoint` (the model both
+arms start from) and the training settings of the active profile. Writes data/gap/downstream/ and
+reports/gap/downstream.{json,md}.
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ import logging
 import shutil
 from pathlib import Path
 
-import yaml
-
-from trtm_bench.model.configs import CONFIGS
+from trtm_bench.config import load_params
+from trtm_bench.errors import run_script
 from trtm_bench.gap.downstream import run_downstream, write_downstream_report
+from trtm_bench.model.configs import model_config
 from trtm_bench.model.train import train_config_from_params
 
 
@@ -26,29 +27,17 @@ def main() -> None:
     parser.add_argument("--params", default="params.yaml")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    with open(args.params) as fh:
-        params = yaml.safe_load(fh)
-    try:
-        name = params["base"]["profile"]
-        profile = params["profiles"][name]
-        gap, ds = params["gap"], params["gap"]["downstream"]
-        count, epochs = int(ds["counts"][name]), int(ds["epochs"][name])
-        sources = tuple(ds.get("sources") or ("T_real",))
-        model_cfg = CONFIGS[profile["model"]]
-        train_cfg = train_config_from_params(params)
-        release = params["evaluate"]["release"]
-        image_size = int(params["generate"].get("image_size", 224))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SystemExit(f"{args.params}: missing or bad field {exc} (expected gap.downstream.{{counts,epochs}}."
-                         "<profile>, gap.out, evaluate.release, profiles.<name>.model, train)") from None
-    report = Path(gap.get("out", "reports/gap"))
-    result = run_downstream(report / "extension.yaml", "data/models/reconstruction/best.pt", release,
-                            "data/gap/downstream", count=count, epochs=epochs, model_cfg=model_cfg,
-                            train_cfg=train_cfg, sources=sources, shard_size=int(profile["shard_size"]),
-                            batch=int(profile["batch"]), image_size=image_size)
+    params = load_params(args.params)
+    profile, ds = params.profile, params.gap.downstream
+    report = Path(params.gap.out)
+    result = run_downstream(report / "extension.yaml", params.train.checkpoint, params.evaluate.release,
+                            "data/gap/downstream", count=params.active(ds.counts), epochs=params.active(ds.epochs),
+                            model_cfg=model_config(profile.model), train_cfg=train_config_from_params(params),
+                            sources=ds.sources or ("T_real",), shard_size=profile.shard_size, batch=profile.batch,
+                            image_size=params.generate.image_size)
     shutil.copyfile("data/gap/downstream/downstream.json", report / "downstream.json")
     write_downstream_report(result, report / "downstream.md")
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

@@ -6,10 +6,10 @@ import argparse
 import logging
 from pathlib import Path
 
-import yaml
-
 from trtm_bench.cloth.tiers import tier_ranges
+from trtm_bench.config import ParamsError, load_params
 from trtm_bench.data.generate import generate_tier
+from trtm_bench.errors import run_script
 from trtm_bench.gap.extend import generation_model
 
 
@@ -20,23 +20,18 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="default data/synthetic/TIER")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    with open(args.params) as fh:
-        params = yaml.safe_load(fh)
+    params = load_params(args.params)
+    gen, profile = params.generate, params.profile
     try:
-        base, gen = params["base"], params["generate"]
-        profile = params["profiles"][base["profile"]]
-    except (KeyError, TypeError) as exc:
-        raise SystemExit(f"{args.params}: missing field {exc} (expected base.profile, profiles.<name>, generate)")
-    try:
-        model = generation_model(gen.get("cloth_params"), gen.get("extension"), gen.get("cloth_model"))
-        ranges = tier_ranges(gen.get("tier_ranges") or "paper")  # unset: the ranges of every set before calibration
+        model = generation_model(gen.cloth_params, gen.extension, gen.cloth_model)
+        ranges = tier_ranges(gen.tier_ranges or "paper")  # unset: the ranges of every set before calibration
     except (OSError, ValueError) as exc:
-        raise SystemExit(f"{args.params}: generate.cloth_params / extension / cloth_model / tier_ranges: {exc}") from None
-    generate_tier(args.tier, int(profile["count"]), Path(args.out or f"data/synthetic/{args.tier}"),
-                  seed=int(base["seed"]), shard_size=int(profile["shard_size"]), batch=int(profile["batch"]),
-                  template=gen.get("template", "template_square"), **model, device=gen.get("device", "cpu"),
-                  image_size=int(gen.get("image_size", 224)), ranges=ranges)
+        raise ParamsError(f"{args.params}: generate.cloth_params / extension / cloth_model / tier_ranges: "
+                          f"{exc}") from None
+    generate_tier(args.tier, profile.count, Path(args.out or f"data/synthetic/{args.tier}"), seed=params.base.seed,
+                  shard_size=profile.shard_size, batch=profile.batch, template=gen.template, **model,
+                  device=gen.device, image_size=gen.image_size, ranges=ranges)
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

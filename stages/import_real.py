@@ -13,10 +13,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import yaml
-
+from trtm_bench.config import load_params
 from trtm_bench.data.labels import import_labels, load_labels
 from trtm_bench.data.markers import SCHEMES, propose_labels
+from trtm_bench.errors import run_script
 from trtm_bench.io import atomic_write_json
 
 OUT = Path("data/real")
@@ -24,19 +24,11 @@ OUT = Path("data/real")
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    with open("params.yaml") as fh:
-        params = yaml.safe_load(fh)
-    try:
-        section = params["import_real"]
-        release, split = Path(section["release"]), str(section["split"])
-        cloths = list(section["cloths"])
-        checked = Path(section["checked_labels"])
-    except (KeyError, TypeError) as exc:
-        raise SystemExit(f"params.yaml: missing field {exc} "
-                         f"(expected import_real.release, .split, .cloths, .checked_labels)")
+    section = load_params().import_real
+    release, split, checked = Path(section.release), section.split, Path(section.checked_labels)
     summary: dict[str, dict] = {}
     OUT.mkdir(parents=True, exist_ok=True)
-    for cloth in cloths:
+    for cloth in section.cloths:
         images = release / cloth / "real" / split
         if not images.is_dir():
             summary[cloth] = {"source": None, "images": 0, "keypoints_visible": 0,
@@ -63,4 +55,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

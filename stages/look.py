@@ -3,13 +3,16 @@ beside the authors' Blender samples (params `evaluate.release`; left out, and sa
 
 from __future__ import annotations
 
-import yaml
-
+from trtm_bench.config import load_params
+from trtm_bench.errors import run_script
 from trtm_bench.report.dataset import sample_grid, write_statistics
 
-if __name__ == "__main__":
-    with open("params.yaml") as fh:
-        params = yaml.safe_load(fh) or {}
-    release = (params.get("evaluate") or {}).get("release")
+
+def main() -> None:
+    release = load_params().evaluate.release
     sample_grid("data/synthetic", "reports/dataset_samples.png")
     write_statistics("data/synthetic", "reports/dataset_stats.json", "reports/dataset_stats.md", release=release)
+
+
+if __name__ == "__main__":
+    run_script(main)

@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import logging
 
-import yaml
-
+from trtm_bench.config import load_params
 from trtm_bench.data.publish import publish_dataset
+from trtm_bench.errors import run_script
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    pub = load_params().publish
+    publish_dataset("data/synthetic", "data/published", rows_per_file=pub.rows_per_file,
+                    rows_per_group=pub.rows_per_group)
+
 
 if __name__ == "__main__":
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    with open("params.yaml") as fh:
-        params = (yaml.safe_load(fh) or {}).get("publish") or {}
-    publish_dataset("data/synthetic", "data/published", rows_per_file=int(params.get("rows_per_file", 2000)),
-                    rows_per_group=int(params.get("rows_per_group", 100)))
+    run_script(main)

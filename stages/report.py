@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-import yaml
-
+from trtm_bench.config import load_params
+from trtm_bench.errors import run_script
 from trtm_bench.report.tables import write_tables
 
 
@@ -15,15 +15,9 @@ def main() -> None:
     parser.add_argument("--results", default="data/eval")
     parser.add_argument("--out", default="reports")
     args = parser.parse_args()
-    with open(args.params) as fh:
-        params = yaml.safe_load(fh)
-    try:
-        base, rep = params["base"], params.get("report") or {}
-    except (KeyError, TypeError) as exc:
-        raise SystemExit(f"{args.params}: missing field {exc} (expected base)") from None
-    write_tables(args.results, args.out, table1_variant=rep.get("table1_variant", "synthetic_trained"),
-                 seed=int(base.get("seed", 0)))
+    params = load_params(args.params)
+    write_tables(args.results, args.out, table1_variant=params.report.table1_variant, seed=params.base.seed)
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

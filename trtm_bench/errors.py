@@ -71,3 +71,9 @@ def run_command(func: Callable[[Any], int | None], args: Any, verbose: bool = Fa
             traceback.print_exception(exc, file=sys.stderr)
         print(f"error: {exc}", file=sys.stderr)
         return BAD_INPUT_EXIT
+
+
+def run_script(main: Callable[[], object]) -> None:
+    """Run a script's `main()` (a DVC stage) and exit with its code: bad input (`InputError`, e.g. a
+    malformed params.yaml) ends it with one `error: ...` line on stderr and exit code 2, as on the command line."""
+    raise SystemExit(run_command(lambda _args: main(), None))

@@ -10,7 +10,7 @@ import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +28,9 @@ from trtm_bench.model.losses import keypoint_loss, vertex_loss
 from trtm_bench.model.symmetry import reindex_to_closest_rotation
 from trtm_bench.render.registration import metres_to_template_units
 from trtm_bench.render.sensor import make_sensor
+
+if TYPE_CHECKING:
+    from trtm_bench.config import Params
 
 log = logging.getLogger(__name__)
 
@@ -52,12 +55,19 @@ class TrainConfig:
     noise: str | None = "two_scale"
 
 
-def train_config_from_params(params: dict[str, Any]) -> TrainConfig:
-    """The `TrainConfig` of a parsed params.yaml: the active profile's epochs/batch (and lr /
-    lr_decay_every where the profile gives them) over the `train` section.
+def train_config_from_params(params: Params | dict[str, Any]) -> TrainConfig:
+    """The `TrainConfig` of params.yaml, typed (`config.load_params`) or as parsed YAML: the active
+    profile's epochs/batch (and lr / lr_decay_every where the profile gives them) over the `train` section.
 
-    Raises KeyError, TypeError or ValueError for a missing or malformed field.
+    Raises KeyError, TypeError or ValueError for a missing or malformed field of a parsed dict.
     """
+    if not isinstance(params, dict):
+        profile, tr = params.profile, params.train
+        decay = tr.lr_decay_every if profile.lr_decay_every is None else profile.lr_decay_every
+        return TrainConfig(epochs=profile.epochs, batch_size=profile.train_batch,
+                           lr=tr.lr if profile.lr is None else profile.lr, lr_decay_every=decay,
+                           keypoint_weight=tr.keypoint_weight, seed=params.base.seed, augment=tr.augment,
+                           noise=tr.noise)
     base, tr = params["base"], params["train"]
     profile = params["profiles"][base["profile"]]
     return TrainConfig(epochs=int(profile["epochs"]), batch_size=int(profile["train_batch"]),
