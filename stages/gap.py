@@ -14,7 +14,7 @@ from pathlib import Path
 
 from trtm_bench.config import load_params
 from trtm_bench.errors import run_script
-from trtm_bench.gap.cli import run_gap
+from trtm_bench.gap.pipeline import run_gap
 from trtm_bench.gap.measured import write_unpaired_from_release
 
 

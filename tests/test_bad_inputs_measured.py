@@ -20,7 +20,7 @@ import pytest
 
 from trtm_bench.data.shards import DataError
 from trtm_bench.gap import measured as measured_module
-from trtm_bench.gap.cli import run_gap
+from trtm_bench.gap.pipeline import run_gap
 from trtm_bench.gap.measured import load_measured
 
 N_KEYPOINTS = 9

@@ -4,48 +4,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 from typing import Any
 
 log = logging.getLogger(__name__)
 
 
-def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | None = None, seed: int = 0,
-            alpha: float = 0.05, grid_n: int = 7, n_sim: int = 24, image_px: int = 180, device: str = "cpu",
-            max_causes: int = 3, progress: bool = True, strain_bound: float | None = None) -> dict[str, Any]:
-    """Analyse a measured folder (paired or unpaired), write the extension and the report; returns gap.json.
-
-    `strain_bound`: the largest structural edge strain a sound simulated cloth may show (paired; default
-    `gap.forward.STRAIN_BOUND`, the tiers' health bound); beyond it an episode's simulation has failed.
-    """
-    from trtm_bench.gap.forward import STRAIN_BOUND
-    from trtm_bench.gap.extend import write_extension
-    from trtm_bench.gap.measured import load_measured
-
-    measured = load_measured(measured_dir)
-    out = Path(out)
-    source = str(measured_dir)
-    if measured.kind == "paired":
-        from trtm_bench.gap.fit import PairedAnalysis
-        from trtm_bench.gap.report import write_paired_report
-
-        analysis = PairedAnalysis(measured, grid_n=grid_n, alpha=alpha, seed=seed, causes=causes, device=device,
-                                  max_causes=max_causes, progress=progress,
-                                  strain_bound=STRAIN_BOUND if strain_bound is None else strain_bound)
-        result = analysis.run()
-        paths = write_extension(out, result.extended, result.named, result.depth_sigma_m)
-        return write_paired_report(out, analysis, result, source, paths)
-    from trtm_bench.gap.report import write_unpaired_report
-    from trtm_bench.gap.unpaired import UnpairedAnalysis
-
-    analysis = UnpairedAnalysis(measured, n_sim=n_sim, grid_n=min(grid_n, 5), image_px=image_px, alpha=alpha,
-                                seed=seed, causes=causes, device=device, progress=progress)
-    result = analysis.run()
-    paths = write_extension(out, result.extended, result.named)
-    return write_unpaired_report(out, result, source, analysis.meas, analysis.sim.observed(result.base), paths)
-
-
 def cmd_gap(args: argparse.Namespace) -> int:
+    from trtm_bench.gap.pipeline import run_gap
+
     data = run_gap(args.measured, args.out, causes=[c for c in args.causes.split(",") if c] if args.causes else None,
                    seed=args.seed, alpha=args.alpha, grid_n=args.grid_n, n_sim=args.n_sim, image_px=args.image_px,
                    device=args.device, max_causes=args.max_causes, strain_bound=args.strain_bound)
