@@ -15,8 +15,9 @@ pytest.importorskip("pybullet")
 from trtm_bench.cloth.actions import fling, pick_place
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.robot.check import BulletRobot, fk_agreement
-from trtm_bench.robot.cli import register, rest_cloth
+from trtm_bench.robot.cli import register
 from trtm_bench.robot.ik import DOWN, ArmIK
+from trtm_bench.robot.random_actions import rest_cloth
 from trtm_bench.robot.trajectory import (
     order_fling_picks,
     reached_gripper_trajectory,
@@ -259,7 +260,7 @@ def test_cli_writes_a_loadable_urdf(tmp_path, capsys):
 
 
 def test_body_placement_reaches_the_action_workspace():
-    from trtm_bench.robot.cli import run_place
+    from trtm_bench.robot.random_actions import run_place
 
     near, far = run_place([-0.40, -1.0], trials=2, seed=3)
     for action in ("fling", "pick_place", "drag"):
