@@ -175,7 +175,7 @@ def _listing(root: Path, capsys, *extra: str) -> tuple[int, str, str]:
 
 @pytest.mark.parametrize("damage", ["chunk data", "chunk crc", "chunk data, no footer"])
 def test_a_damaged_episode_is_named_and_the_rest_listed(tmp_path, capsys, damage):
-    from trtm_bench.log.cli import list_episodes
+    from trtm_bench.log.episodes import list_episodes
 
     root = tmp_path / "trials"
     _episodes(root)

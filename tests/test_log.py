@@ -19,15 +19,8 @@ pytest.importorskip("rerun")
 pytest.importorskip("mcap")
 
 from trtm_bench.log import HIDDEN_RGBA, VISIBLE_RGBA, Episode
-from trtm_bench.log.cli import (
-    free_port,
-    group_alive,
-    list_episodes,
-    register,
-    start_viewer,
-    stop_viewer,
-    viewer_command,
-)
+from trtm_bench.log.cli import register
+from trtm_bench.log.episodes import list_episodes
 from trtm_bench.log.read import (
     EpisodeFileError,
     TruncatedEpisodeError,
@@ -37,6 +30,7 @@ from trtm_bench.log.read import (
     rrd_values,
     verify_rrd,
 )
+from trtm_bench.log.viewer import free_port, group_alive, start_viewer, stop_viewer, viewer_command
 
 URDF = textwrap.dedent("""\
     <?xml version="1.0"?>
