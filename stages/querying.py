@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 
-from trtm_bench.manip.cli import main as trial_main
-from trtm_bench.manip.cli import stage_params
+from trtm_bench.errors import run_command
+from trtm_bench.manip.params import stage_params
+from trtm_bench.manip.pipeline import make_querying, querying_lines
 
 
 def main() -> None:
@@ -17,8 +17,15 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     p = stage_params(args.params)
-    raise SystemExit(trial_main(["trial", "querying", "--out", args.out, "--template", p["template"],
-                                 "--tolerance", str(p["tolerance"]), "--fling", json.dumps(p.get("fling") or {})]))
+
+    def make(_: argparse.Namespace) -> None:
+        lists = make_querying(args.out, template=p["template"], tolerance=float(p["tolerance"]),
+                              fling=dict(p.get("fling") or {}))
+        for line in querying_lines(lists):
+            print(line)
+
+    # bad input ends the stage as it ends `trtm-bench trial querying`: an `error:` line, exit code 2
+    raise SystemExit(run_command(make, args))
 
 
 if __name__ == "__main__":

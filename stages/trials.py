@@ -14,16 +14,28 @@ model already trained is reused. Simu-RE runs only when the reconstruction check
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import hashlib
 import json
 import logging
 import shutil
+from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+from trtm_bench.errors import run_command
 from trtm_bench.io import atomic_write_json, hash_files
-from trtm_bench.manip.cli import main as trial_main
-from trtm_bench.manip.cli import stage_params
+from trtm_bench.manip.params import stage_params
+from trtm_bench.manip.pipeline import (
+    TrialOptions,
+    baseline_lines,
+    run_dual_arm,
+    run_single_arm,
+    train_baseline,
+    trials_lines,
+)
 from trtm_bench.sources import reached_files
 
 log = logging.getLogger("stages.trials")
@@ -66,11 +78,30 @@ def start_or_resume(out: Path, models: Path, print_: str) -> None:
     atomic_write_json(record, {"fingerprint": print_, "code": list(code_files())})
 
 
-def run(argv: list[str]) -> None:
-    log.info("trtm-bench %s", " ".join(argv))
-    code = trial_main(argv)
+def run(what: str, func: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """`func(*args, **kwargs)`, logged as `what`; returns what it returns. Bad input
+    (`trtm_bench.errors.is_bad_input`, a missing path among the arguments included) ends the stage as it
+    ends a `trtm-bench trial` verb: an `error:` line on stderr and exit code 2."""
+    log.info("%s", what)
+    given = [*args, *kwargs.values()]
+    given += [v for a in given if dataclasses.is_dataclass(a) for v in vars(a).values()]
+    result = []
+    code = run_command(lambda _: result.append(func(*args, **kwargs)), SimpleNamespace(given=given))
     if code:
         raise SystemExit(code)
+    return result[0]
+
+
+def report(lines: list[str]) -> None:
+    for line in lines:
+        print(line)
+
+
+def dual_arm(out: Path, target: str, options: TrialOptions, **kwargs: Any) -> None:
+    """The dual-arm trials towards `target` into `out` (`run_dual_arm` with `kwargs`), reported."""
+    summary = run(f"trial dual-arm --target {target} --policy {kwargs.get('policy', 'ours')} --mesh {options.mesh} "
+                  f"-> {out}", run_dual_arm, str(out), target, options, **kwargs)
+    report(trials_lines(str(out), summary))
 
 
 def main() -> None:
@@ -83,47 +114,48 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     p = stage_params(args.params)
     b, out, models = p["baseline"], Path(args.out), Path(args.baselines)
-    seed, count = str(p["seed"]), str(p["count"])
-    common = ["--count", count, "--seed", seed, "--template", p["template"], "--noise", str(p["noise"]),
-              "--test-rotations", str(p["test_rotations"]), "--cloth-model", str(p.get("cloth_model") or "symmetric"),
-              "--tier-ranges", str(p.get("tier_ranges") or "paper")]
+    seed = int(p["seed"])
     tiers = (p.get("tiers") or {}).get(p["profile"])
-    if tiers:
-        common += ["--tiers", ",".join(tiers)]
-    fling = ["--fling", json.dumps(p.get("fling") or {})]
+    options = TrialOptions(count=int(p["count"]), seed=seed, template=p["template"], noise=str(p["noise"]),
+                           test_rotations=int(p["test_rotations"]),
+                           cloth_model=str(p.get("cloth_model") or "symmetric"),
+                           tier_ranges=str(p.get("tier_ranges") or "paper"),
+                           **({"tiers": tuple(str(t) for t in tiers)} if tiers else {}))
+    fling = dict(p.get("fling") or {})
     checkpoint = Path(p["checkpoint"]) if p.get("checkpoint") else None
     start_or_resume(out, models, fingerprint(p, [Path(args.querying)] + ([checkpoint] if checkpoint else [])))
     vn, dyn = models / "value_net.pt", models / "vcd.pt"
-    if not vn.exists():
-        run(["trial", "train", "--baseline", "value-net", "--samples", str(b["value_net_samples"]),
-             "--epochs", str(b["value_net_epochs"]), "--seed", seed, "--out", str(vn)])
-    if not dyn.exists():
-        run(["trial", "train", "--baseline", "vcd", "--samples", str(b["vcd_samples"]),
-             "--epochs", str(b["vcd_epochs"]), "--seed", seed, "--out", str(dyn)])
+    for baseline, path, key in (("value-net", vn, "value_net"), ("vcd", dyn, "vcd")):
+        if not path.exists():
+            history = run(f"trial train --baseline {baseline} -> {path}", train_baseline, baseline, str(path),
+                          samples=int(b[f"{key}_samples"]), epochs=int(b[f"{key}_epochs"]), seed=seed)
+            report(baseline_lines(str(path), baseline, history))
+    with_re = checkpoint is not None and checkpoint.exists()
+    re_options = dataclasses.replace(options, mesh="re", checkpoint=str(checkpoint)) if with_re else None
     rollout = p.get("rollout") or {"candidates": 8, "targets": []}
     for target in ("flat", "triangle", "rectangle"):
-        base = ["trial", "dual-arm", "--target", target, *common, *fling]
-        run(base + ["--querying", args.querying, "--out", str(out / "dual_arm" / target / "gt")])
-        if checkpoint and checkpoint.exists():
-            run(base + ["--mesh", "re", "--checkpoint", str(checkpoint), "--querying", args.querying,
-                        "--out", str(out / "dual_arm" / target / "re")])
+        folder = out / "dual_arm" / target
+        dual_arm(folder / "gt", target, options, fling=fling, querying=args.querying)
+        if re_options:
+            dual_arm(folder / "re", target, re_options, fling=fling, querying=args.querying)
         else:
             log.warning("no reconstruction checkpoint %s: Simu-RE skipped", checkpoint)
         if target in rollout["targets"]:
-            ro = ["--policy", "rollout", "--candidates", str(rollout["candidates"]), "--querying", args.querying]
-            for v in rollout.get("variants") or []:  # flings tried through each pair beside the trials' own
-                ro += ["--variant", ",".join(f"{k}={v[k]}" for k in v)]
-            ro += ["--partial-levels", str(rollout.get("partial_levels", 0))]
-            ro += ["--tip-levels", str(rollout.get("tip_levels", 0))]
-            run(base + ro + ["--out", str(out / "dual_arm" / target / "gt-rollout")])
-            if checkpoint and checkpoint.exists():
-                run(base + ro + ["--mesh", "re", "--checkpoint", str(checkpoint),
-                                 "--out", str(out / "dual_arm" / target / "re-rollout")])
-        run(base + ["--policy", "value-net", "--value-net", str(vn), "--out", str(out / "dual_arm" / target / "value-net")])
-        run(base + ["--policy", "random", "--out", str(out / "dual_arm" / target / "random")])
-    run(["trial", "single-arm", "--policy", "ours", *common, "--out", str(out / "single_arm" / "ours")])
-    run(["trial", "single-arm", "--policy", "vcd", "--vcd", str(dyn), "--shots", str(b["vcd_shots"]), *common,
-         "--out", str(out / "single_arm" / "vcd")])
+            ro = {"policy": "rollout", "candidates": int(rollout["candidates"]), "querying": args.querying,
+                  # flings tried through each pair beside the trials' own
+                  "variants": [{str(k).strip(): float(v[k]) for k in v} for v in rollout.get("variants") or []],
+                  "partial_levels": int(rollout.get("partial_levels", 0)),
+                  "tip_levels": int(rollout.get("tip_levels", 0))}
+            dual_arm(folder / "gt-rollout", target, options, fling=fling, **ro)
+            if re_options:
+                dual_arm(folder / "re-rollout", target, re_options, fling=fling, **ro)
+        dual_arm(folder / "value-net", target, options, fling=fling, policy="value-net", value_net=str(vn))
+        dual_arm(folder / "random", target, options, fling=fling, policy="random")
+    for policy, kwargs in (("ours", {}), ("vcd", {"vcd": str(dyn), "shots": int(b["vcd_shots"])})):
+        where = out / "single_arm" / policy
+        summary = run(f"trial single-arm --policy {policy} -> {where}", run_single_arm, str(where), options,
+                      policy=policy, **kwargs)
+        report(trials_lines(str(where), summary))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ def template():
 
 @pytest.fixture
 def one_thread():
-    """torch on one thread, as the trials run it (`manip.cli`), for the test's length."""
+    """torch on one thread, as the trials run it (`manip.pipeline`), for the test's length."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -97,7 +97,7 @@ def test_unreadable_files_are_params_errors(tmp_path):
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_profile_values_resolve_as_the_dict_readers_do(tmp_path, profile):
-    from trtm_bench.manip.cli import stage_params
+    from trtm_bench.manip.params import stage_params
     from trtm_bench.model.train import train_config_from_params
 
     raw = _real()

@@ -663,7 +663,7 @@ def test_trials_stage_resumes_only_results_of_the_same_code_and_inputs(tmp_path,
 def test_stage_params_take_the_profiles_counts_and_rollout_overrides(tmp_path):
     import yaml
 
-    from trtm_bench.manip.cli import stage_params
+    from trtm_bench.manip.params import stage_params
 
     manip = {"counts": {"smoke": 1, "cpu": 20}, "baselines": {"smoke": {"vcd_shots": 4}, "cpu": {"vcd_shots": 100}},
              "rollout": {"candidates": 8, "variants": [{"stretch": 1.0}], "targets": ["triangle"]},
@@ -699,3 +699,21 @@ def test_trials_crumple_and_manipulate_the_named_cloth(tmp_path):
         assert spec.get("cloth_model") == (None if name == "before" else "blender_fit")
     # the same seed crumples another cloth: the calibrated one (smaller, lifted higher) covers less
     assert first["calibrated"] < first["before"]
+
+
+def test_trial_functions_refuse_bad_names_and_variants_before_any_trial(tmp_path):
+    from trtm_bench.errors import InputError
+    from trtm_bench.manip.pipeline import TrialOptions, run_dual_arm, run_single_arm, train_baseline
+
+    out = tmp_path / "trials"
+    with pytest.raises(InputError, match=r"rollout variant \{'speed': 1.0\}: .*unknown FlingRanges fields \['speed'\]"):
+        run_dual_arm(out, "rectangle", TrialOptions(count=1), policy="rollout", variants=[{"speed": 1.0}])
+    with pytest.raises(InputError, match="dual-arm policy: expected one of .*'greedy'"):
+        run_dual_arm(out, "rectangle", TrialOptions(count=1, robot=False), policy="greedy")
+    with pytest.raises(InputError, match="single-arm policy: expected one of .*'random'"):
+        run_single_arm(out, TrialOptions(count=1, robot=False), policy="random")
+    with pytest.raises(InputError, match="trial mesh: expected one of .*'sim'"):
+        run_single_arm(out, TrialOptions(count=1, mesh="sim"))
+    with pytest.raises(InputError, match="trial baseline: expected one of .*'flingbot'"):
+        train_baseline("flingbot", tmp_path / "b.pt")
+    assert not out.exists() and not (tmp_path / "b.pt").exists()
