@@ -74,3 +74,13 @@ def test_no_import_circles():
         if v not in index:
             visit(v)
     assert circles == []
+
+
+def test_stages_call_the_library_not_a_command_line():
+    # a stage calls library functions with typed arguments; a verb's module only parses and prints
+    through_cli = {}
+    for f in sorted((ROOT / "stages").glob("*.py")):
+        clis = sorted(m for m in imported_modules(f, ROOT) if m.split(".")[-1] == "cli" or m.endswith("_cli"))
+        if clis:
+            through_cli[f.name] = clis
+    assert through_cli == {}
