@@ -36,7 +36,8 @@ def _groups(text: str) -> list[int]:
 
 def cmd_querying(args: argparse.Namespace) -> int:
     lists = make_querying(args.out, template=args.template, groups=args.groups, tolerance=args.tolerance,
-                          fling=json.loads(args.fling) if args.fling else None, robot=args.robot)
+                          fling=json.loads(args.fling) if args.fling else None, robot=args.robot,
+                          cloth_model=args.cloth_model)
     for line in querying_lines(lists):
         print(line)
     return 0
@@ -139,6 +140,9 @@ def register(sub) -> None:
     q.add_argument("--groups", type=_groups, default=None, help="only pairs among these groups (default: all 25)")
     q.add_argument("--tolerance", type=float, default=0.03, help="similarity band of one level")
     q.add_argument("--fling", help='JSON overrides of the fling, e.g. {"swing_speed": 0.6}')
+    q.add_argument("--cloth-model", default="symmetric", metavar="NAME",
+                   help="named cloth model the canonical cloth is flipped with (cloth/params.py CLOTH_MODELS; "
+                        "default: symmetric; use the trials' --cloth-model)")
     q.add_argument("--no-robot", dest="robot", action="store_false",
                    help="flip each pair group i first, as trials with --no-robot do (default: the pull-back towards the "
                         "robot, as the robot trials order the picks)")

@@ -64,7 +64,8 @@ def _one_thread() -> None:
 
 
 def make_querying(out: str | Path, *, template: str = "template_square", groups: Sequence[int] | None = None,
-                  tolerance: float = 0.03, fling: dict[str, Any] | None = None, robot: bool = True) -> dict[str, Any]:
+                  tolerance: float = 0.03, fling: dict[str, Any] | None = None, robot: bool = True,
+                  cloth_model: str = "symmetric") -> dict[str, Any]:
     """The querying lists of every target (`querying.build_querying`), written to `out` (JSON); returns them.
 
     Args:
@@ -75,7 +76,11 @@ def make_querying(out: str | Path, *, template: str = "template_square", groups:
         fling: overrides of the manip fling (`querying.MANIP_FLING`), `cloth.actions.FlingRanges` fields (m, m/s, s).
         robot: order each pair's picks so the pull-back heads towards the YuMi, as the robot trials order
             them (else group i first, as trials without the robot do).
+        cloth_model: the named cloth model (`cloth.params.CLOTH_MODELS`) the canonical cloth is flipped
+            with; recorded in the lists where it is not `symmetric` (the cloth the lists were first made with).
     """
+    from trtm_bench.cloth.params import cloth_model as named_cloth_model
+    from trtm_bench.cloth.simulator import ClothSimulator
     from trtm_bench.cloth.templates import get_template
     from trtm_bench.manip.querying import build_querying, fling_ranges, save_querying
 
@@ -84,8 +89,11 @@ def make_querying(out: str | Path, *, template: str = "template_square", groups:
         from trtm_bench.robot import YuMi
 
         yumi = YuMi()
-    lists = build_querying(get_template(template), ranges=fling_ranges(fling), group_subset=groups,
-                           tolerance=tolerance, robot=yumi)
+    tmpl = get_template(template)
+    lists = build_querying(tmpl, ClothSimulator(tmpl, named_cloth_model(cloth_model)), ranges=fling_ranges(fling),
+                           group_subset=groups, tolerance=tolerance, robot=yumi)
+    if cloth_model != "symmetric":
+        lists["cloth_model"] = cloth_model
     save_querying(out, lists)
     return lists
 
