@@ -103,6 +103,20 @@ def test_null_case_names_nothing(cases):
     assert len(result.rounds) == 1 and not any(f.significant for f in result.rounds[0])
 
 
+def test_named_causes_explain_most_of_the_excess_and_the_null_has_none(cases):
+    """The true model of the null world sits on its noise floor; a cause hidden and named explains most of what
+    the model before it lacked."""
+    _, null = cases["null"]
+    excess = null.extras["heldout_excess_over_noise_floor"]
+    values = null.adequacy["observables"]["depth"]["values"] + null.adequacy["observables"]["keypoints"]["values"]
+    assert abs(excess["nats_per_round"][0]) < 0.05 * values, excess
+    for label, (hidden, result) in cases.items():
+        for rnd in result.rounds:
+            for f in rnd:
+                if f.named and f.name in hidden:
+                    assert f.share > 0.5, (label, f.name, f.share)
+
+
 def test_null_case_is_explained_down_to_its_noise(cases):
     _, result = cases["null"]
     assert result.unexplained is False
@@ -126,9 +140,13 @@ def test_a_sensor_effect_outside_the_library_names_nothing_and_is_unexplained(ca
     assert set(gof["unexplained_episodes"]) == {e["episode"] for e in gof["episodes"] if e["depth"].get("values")}
 
 
-def test_a_physical_effect_outside_the_library_is_unexplained(cases):
-    """A shrunk cloth: whatever the library's causes make of it, the extended model does not reach the noise."""
+def test_a_physical_effect_outside_the_library_names_nothing_and_is_unexplained(cases):
+    """A shrunk cloth: stretch stiffness buys a significant but small part of the misfit; it is refused as a
+    partial stand-in, nothing is named, and the model does not reach the noise."""
     hidden, result = cases["outside_shrinkage"]
+    assert result.named == [], f"shrinkage (outside the library) hidden, {result.named} named"
+    partial = [f for f in result.rounds[0] if "partial stand-in" in f.refused]
+    assert partial and all(f.gain_low > 0 and f.share < 0.1 for f in partial)
     assert result.unexplained is True
     gof = result.adequacy
     assert {"keypoints", "tracks"} <= set(gof["unexplained_observables"])

@@ -31,7 +31,11 @@ Paired analysis, forward stepwise:
    each episode is its NLL under the current model minus under the extension (nats). The gain's
    interval is a percentile bootstrap over held-out episodes at level alpha / m (Bonferroni over
    the m causes tried in the round, one-sided): a cause is significant when the lower bound is
-   above zero.
+   above zero, and when it explains at least `MIN_SHARE` of what the current model lacks: its summed
+   held-out gain over the current model's held-out excess NLL above the noise floor
+   (`forward.Scorer.noise_floor`). A cause that buys a significant but small part of a large misfit
+   is a partial stand-in for something outside the library (a shrunk cloth is not a stiffer one),
+   and is reported, not named.
 4. Name the significant cause with the largest mean gain, make it part of the model, and go back
    to 2; stop when no cause is significant (or after `max_causes`). A variance-only cause (depth
    noise) is named only in a round where no cause that changes the prediction is significant: a
@@ -73,6 +77,10 @@ log = logging.getLogger(__name__)
 
 # Parameter intervals: percentiles of the fitted value over this many bootstrap refits.
 PARAM_BOOT = 200
+# The least share of the current model's held-out excess NLL over the noise floor that a named cause
+# explains (step 3 above). In the suite's worlds a cause hidden in the data explains 0.65-1.0 of it when
+# it is named; the stretch stiffness that stands in for a shrunk cloth (outside the library) 0.02.
+MIN_SHARE = 0.1
 PARAM_QUANTILES = (0.16, 0.84)
 
 
@@ -154,6 +162,9 @@ class CauseFit:
     simulated: bool = True  # held-out gains from a simulation of the fit (else from the screening surrogate)
     failures: FailureTally = field(default_factory=FailureTally)
     refused: str = ""  # why a cause with a significant gain was still not significant ("": it was not refused)
+    # the held-out gain as a share of the current model's held-out excess NLL over the noise floor
+    # (`Scorer.noise_floor`); NaN where that excess is not positive
+    share: float = float("nan")
 
     @property
     def fittable(self) -> bool:
@@ -172,6 +183,7 @@ class CauseFit:
                 "heldout_gain_nats_per_episode": self.gain if math.isfinite(self.gain) else None,
                 "heldout_gain_interval": _finite_or_none([self.gain_low, self.gain_high]),
                 "significant": self.significant,
+                "share_of_excess": self.share if math.isfinite(self.share) else None,
                 "named": self.named, "heldout_gain_from": "simulation" if self.simulated else "screening surrogate",
                 "fittable": self.fittable, "simulation_failures": self.failures.to_dict(),
                 **({"refused": self.refused} if self.refused else {})}
@@ -587,6 +599,7 @@ class PairedAnalysis:
         named: list[str] = []
         rounds: list[list[CauseFit]] = []
         named_fits: dict[str, CauseFit] = {}
+        excesses: list[float] = []  # each round's held-out excess NLL over the noise floor, nats
         full = self.sim.run(current)
         for r in range(self.max_causes + 1):
             remaining = [c for c in self.candidates if c.name not in named]
@@ -597,6 +610,8 @@ class PairedAnalysis:
             h_test = self.score_test.rendered(cur_test)
             nll_train_cur = self.score_train.nll(cur_train, current, h_train)
             nll_test_cur = self.score_test.nll(cur_test, current, h_test)
+            excess = float(np.sum(nll_test_cur - self.score_test.noise_floor(current)))
+            excesses.append(excess)
             level = self.alpha / len(remaining)
             fits = []
             bar = tqdm(remaining, desc=f"gap round {r + 1}", disable=not self.progress, leave=False)
@@ -626,7 +641,7 @@ class PairedAnalysis:
                     gains = ref_test - self.score_test.nll(cur_test, spec, h_test)
                     train_gain = float(np.sum(ref_train - self.score_train.nll(cur_train, spec, h_train)))
                 fits.append(self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed,
-                                            tally))
+                                            tally, excess))
                 if not cause.changes_prediction and fits[-1].significant:
                     # a variance-only cause claims i.i.d. noise: a structured residual is something else
                     white = depth_whiteness(self.score_train, h_train, current)
@@ -651,7 +666,8 @@ class PairedAnalysis:
                     tally = top.failures  # the regrid adds to what the screening met
                     values, lo, hi, train_gain, gains, confirmed = self._fit_simulated(
                         cause, current, full, nll_test_cur, level, tally, regrid=True)
-                    again = self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed, tally)
+                    again = self._cause_fit(cause, r + 1, values, lo, hi, train_gain, gains, level, confirmed, tally,
+                                            excess)
                     fits[fits.index(top)] = again
                     best = again if again.significant else None
             if best is None:
@@ -673,6 +689,8 @@ class PairedAnalysis:
         result = GapResult("paired", named, self.base, current, rounds, self.train, self.test, self.alpha,
                            self.depth_sigma, self.kp_sigma)
         result.extras["dropped_in_backward_pass"] = dropped
+        result.extras["heldout_excess_over_noise_floor"] = {
+            "nats_per_round": excesses, "episodes": int(len(self.test)), "min_share_to_name": MIN_SHARE}
         result.extras["backward_pass"] = checks
         result.extras["simulation"] = {"strain_bound": self.strain_bound,
                                        "baseline_failed_episodes": dict(self.base_failures)}
@@ -695,16 +713,27 @@ class PairedAnalysis:
                       self.measured.keypoint_sigma_m)
 
     def _cause_fit(self, cause: Cause, round_: int, values: tuple, lo: tuple, hi: tuple, train_gain: float,
-                   gains: np.ndarray, level: float, confirmed: bool, tally: FailureTally) -> CauseFit:
-        """A round's fit of a cause, its held-out gain interval at `level` (none for a cause not fittable)."""
+                   gains: np.ndarray, level: float, confirmed: bool, tally: FailureTally,
+                   excess: float = float("nan")) -> CauseFit:
+        """A round's fit of a cause, its held-out gain interval at `level` (none for a cause not fittable).
+
+        `excess`: the current model's held-out NLL over its noise floor, summed over the held-out
+        episodes (nats); the fit's `share` is its summed held-out gain over it."""
         if tally.fittable:
             g_lo, g_hi = bootstrap_mean_interval(gains, level, self.rng, self.n_boot)
         else:
             g_lo = g_hi = float("nan")
-        return CauseFit(cause.name, round_, [p.name for p in cause.parameters], [p.unit for p in cause.parameters],
-                        list(values), list(lo), list(hi), train_gain, gains, g_lo, g_hi,
-                        significant=bool(tally.fittable and confirmed and g_lo > 0), simulated=confirmed,
-                        failures=tally)
+        share = float(np.sum(gains)) / excess if excess > 0 and len(gains) else float("nan")
+        fit = CauseFit(cause.name, round_, [p.name for p in cause.parameters], [p.unit for p in cause.parameters],
+                       list(values), list(lo), list(hi), train_gain, gains, g_lo, g_hi,
+                       significant=bool(tally.fittable and confirmed and g_lo > 0), simulated=confirmed,
+                       failures=tally, share=share)
+        if fit.significant and share < MIN_SHARE:
+            fit.significant = False
+            fit.refused = (f"explains {100 * share:.1f} % of the current model's held-out excess over the noise "
+                           f"floor (at least {100 * MIN_SHARE:.0f} % wanted): a partial stand-in for something "
+                           "the library does not hold")
+        return fit
 
     def _accept(self, best: CauseFit, current: ModelSpec, named: list[str], named_fits: dict[str, CauseFit],
                 full: Prediction) -> tuple[ModelSpec, Prediction] | None:

@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2, norm
 
 from trtm_bench.cloth.health import edge_strain
 from trtm_bench.cloth.params import ClothParams, StepParams
@@ -362,6 +363,48 @@ class Scorer:
             if len(meas_t):
                 out[i] += self._kp_nll(meas_t, pred_t).sum()
         return out
+
+    def noise_floor(self, spec: ModelSpec) -> np.ndarray:
+        """Expected NLL of every episode were its residuals measurement noise alone, nats: `[N]`.
+
+        What `nll` gives, on average over the noise, for a model that is right but for the sensor's
+        noise of `spec`: every measured cloth pixel a Gaussian residual of its sigma (no silhouette
+        mismatch), every measured keypoint and track point an isotropic one of sigma_kp, through the
+        same outlier mixture. `nll - noise_floor` is the model's excess over noise, what a cause can
+        explain at most (up to the noise's own spread).
+        """
+        meas = self.observed.heights
+        out = np.zeros(len(meas))
+        if self.observed.has_image.any():
+            cloth = np.isfinite(meas)
+            dist = self.cam_h[:, None, None] - np.where(cloth, meas, 0.0)
+            sigma = self.depth_sigma_m + spec.noise_b * dist ** 2
+            out += np.where(cloth, _expected_depth_nll(sigma), 0.0).sum(axis=(1, 2))
+        kp = _expected_keypoint_nll(self.keypoint_sigma_m)
+        out += kp * np.isfinite(self.observed.keypoints).all(axis=-1).sum(axis=1)
+        for i, meas_t in enumerate(self.observed.tracks):
+            if len(meas_t):
+                out[i] += kp * np.isfinite(meas_t).all(axis=-1).sum()
+        return out
+
+
+# Quadrature of the noise floor: the standard normal's and chi-square(3)'s values at K mid-quantiles.
+_FLOOR_NODES = 64
+
+
+def _expected_depth_nll(sigma: np.ndarray) -> np.ndarray:
+    """E over z ~ N(0, 1) of the robust depth NLL of residual z sigma, per pixel (shape of `sigma`)."""
+    z = norm.ppf((np.arange(_FLOOR_NODES) + 0.5) / _FLOOR_NODES)
+    log_s = np.log(sigma)[..., None]
+    g = 0.5 * z ** 2 + log_s + _LOG_SQRT_2PI
+    return (-np.logaddexp(_LOG_INLIER - g, _LOG_OUT_DEPTH)).mean(axis=-1)
+
+
+def _expected_keypoint_nll(s: float) -> float:
+    """E over d^2 / s^2 ~ chi-square(3) of the robust keypoint NLL."""
+    q = chi2.ppf((np.arange(_FLOOR_NODES) + 0.5) / _FLOOR_NODES, 3)
+    g = 0.5 * q + 3 * (math.log(s) + _LOG_SQRT_2PI)
+    return float(np.mean(-np.logaddexp(_LOG_INLIER - g, _LOG_OUT_KP)))
 
 
 def inlier_weight(resid: np.ndarray, sigma: np.ndarray) -> np.ndarray:

@@ -383,6 +383,11 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
                      "the held-out measurements down to their noise.")
     else:
         lines.append("- No candidate cause explains the gap: no held-out gain is significant.")
+    partial = [f for fits in result.rounds for f in fits if "partial stand-in" in f.refused]
+    for f in partial:
+        lines.append(f"- **{f.name}** buys a significant held-out gain in round {f.round} ({f.gain:.1f} nats/episode "
+                     f"[{f.gain_low:.1f}, {f.gain_high:.1f}]) but only {100 * f.share:.1f} % of what the model lacks: "
+                     "not named, a partial stand-in for an effect the library does not hold.")
     if result.named and result.unexplained:
         lines.append("- The extended model still does not fit the measurements down to their noise: part of the gap "
                      "is unexplained (see What the model cannot explain).")
@@ -403,22 +408,30 @@ def write_paired_report(out: str | Path, analysis: PairedAnalysis, result: GapRe
         if x.get("failed_episodes"):
             lines.append(f"\nThe {label} model's simulation failed on {x['failed_episodes']} held-out episode(s): "
                          "its errors there mean nothing (see Failed simulations).")
+    excess = result.extras.get("heldout_excess_over_noise_floor") or {}
     for r, fits in enumerate(result.rounds, start=1):
+        per_round = excess.get("nats_per_round") or []
+        floor = (f" The model so far lies {per_round[r - 1] / max(excess.get('episodes', 1), 1):.1f} nats/episode "
+                 "above the held-out noise floor (what a model right but for the sensor's noise would score); a "
+                 "cause's share is its held-out gain over that excess, and a cause under "
+                 f"{100 * excess.get('min_share_to_name', 0):.0f} % is not named." if r <= len(per_round) else "")
         lines += ["", f"## Round {r}: every cause on top of the model so far", "",
                   f"Gain intervals at confidence {100 * (1 - 2 * result.alpha / len(fits)):.3g} % "
-                  f"({len(fits)} cause{'s' if len(fits) != 1 else ''} tried); parameter intervals in gap.json.", "",
-                  "| cause | fitted | held-out gain (nats/episode) | interval | from | significant | named "
-                  "| excluded candidates | failed simulations |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  f"({len(fits)} cause{'s' if len(fits) != 1 else ''} tried); parameter intervals in gap.json.{floor}",
+                  "",
+                  "| cause | fitted | held-out gain (nats/episode) | interval | share of excess | from | significant "
+                  "| named | excluded candidates | failed simulations |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for f in sorted(fits, key=_by_gain):
             t = f.failures
             tally = f"{t.excluded} of {t.candidates}", f"{t.failed_simulations} of {t.simulations}"
             if not f.fittable:
-                lines.append(f"| {f.name} | not fittable | - | - | - | {f.significant} | {f.named} | {tally[0]} "
+                lines.append(f"| {f.name} | not fittable | - | - | - | - | {f.significant} | {f.named} | {tally[0]} "
                              f"| {tally[1]} |")
                 continue
             vals = ", ".join(quantity(p, v, u) for p, v, u in zip(f.parameters, f.values, f.units))
-            lines.append(f"| {f.name} | {vals} | {f.gain:.2f} | [{f.gain_low:.2f}, {f.gain_high:.2f}] | "
+            share = f"{100 * f.share:.1f} %" if math.isfinite(f.share) else "-"
+            lines.append(f"| {f.name} | {vals} | {f.gain:.2f} | [{f.gain_low:.2f}, {f.gain_high:.2f}] | {share} | "
                          f"{'simulation' if f.simulated else 'screen'} | {f.significant} | {f.named} | {tally[0]} "
                          f"| {tally[1]} |")
         for f in fits:
