@@ -632,7 +632,7 @@ def test_trials_stage_resumes_only_results_of_the_same_code_and_inputs(tmp_path,
     import importlib.util
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     spec = importlib.util.spec_from_file_location("stage_trials", root / "stages" / "trials.py")
     stage = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(stage)

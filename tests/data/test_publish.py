@@ -27,7 +27,7 @@ from trtm_bench.data.publish import MARKER, PublishError, hf_features, publish_d
 from trtm_bench.data.shards import (DataError, read_manifest, read_shard, shard_name, write_manifest,  # noqa: E402
                                     write_shard)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 H, W, V, F = 6, 5, 12, 4  # H != W: a transposed image cannot pass
 # drag's 30 samples fall in all three splits (val: 18, test: 26 and 28); drop's 12 are all train.
 COUNTS = {"drag": (30, 8), "drop": (12, 5)}

@@ -17,7 +17,7 @@ from trtm_bench.data.labels import (LabelError, LabelImportError, RawLabel, impo
                                     write_coco, write_cvat, write_labelme, write_trtm)
 from trtm_bench.data.markers import SCHEMES, detect_markers, name_markers, propose_image, propose_labels
 
-RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[2] / "shared" / "trtm_release"))
+RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[3] / "shared" / "trtm_release"))
 needs_release = pytest.mark.skipif(not (RELEASE / "template_square").is_dir(), reason=f"no release data at {RELEASE}")
 
 SIZE = 96

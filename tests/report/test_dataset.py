@@ -11,7 +11,7 @@ from trtm_bench.cloth.templates import get_template
 from trtm_bench.data.generate import generate_tier
 from trtm_bench.report.dataset import STATISTICS, cloth_statistics, dataset_statistics, statistics_markdown
 
-RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[2] / "shared" / "trtm_release"))
+RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[3] / "shared" / "trtm_release"))
 needs_release = pytest.mark.skipif(not (RELEASE / "template_square").is_dir(), reason=f"no release data at {RELEASE}")
 
 

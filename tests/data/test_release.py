@@ -10,7 +10,7 @@ from trtm_bench.data import schema
 from trtm_bench.data.release import COLOR, load_trtm_release, read_mesh
 from trtm_bench.data.shards import DataError
 
-RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[2] / "shared" / "trtm_release"))
+RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", Path(__file__).resolve().parents[3] / "shared" / "trtm_release"))
 needs_release = pytest.mark.skipif(not (RELEASE / "template_square").is_dir(), reason=f"no release data at {RELEASE}")
 
 

@@ -16,7 +16,7 @@ from trtm_bench.eval import metrics as M
 from trtm_bench.eval.bootstrap import bootstrap_mean, bootstrap_paired_difference
 from trtm_bench.render.registration import template_unit_m
 
-RELEASE = Path(__file__).resolve().parents[2] / "shared" / "trtm_release"
+RELEASE = Path(__file__).resolve().parents[3] / "shared" / "trtm_release"
 needs_release = pytest.mark.skipif(not (RELEASE / "template_square").is_dir(), reason="TRTM release sample not here")
 
 

@@ -26,8 +26,8 @@ from trtm_bench.manip.metrics import target_vertices
 # the release beside the repository (parents[2]), or beside the folder of its worktrees (parents[3])
 _HERE = Path(__file__).resolve()
 RELEASE = Path(os.environ.get("TRTM_RELEASE_DIR", next(
-    (c for c in (_HERE.parents[2] / "shared" / "trtm_release", _HERE.parents[3] / "shared" / "trtm_release")
-     if c.is_dir()), _HERE.parents[2] / "shared" / "trtm_release")))
+    (c for c in (_HERE.parents[3] / "shared" / "trtm_release", _HERE.parents[4] / "shared" / "trtm_release")
+     if c.is_dir()), _HERE.parents[3] / "shared" / "trtm_release")))
 SQUARE = get_template("template_square")
 THICKNESS = 0.005
 

@@ -22,7 +22,7 @@ from trtm_bench.model.train import TrainConfig, train
 TINY = GNNConfig(backbone_depth=18, backbone_width=8, image_size=32, width=16, encoder_hidden=16,
                  decoder_hidden=16, steps=2)
 CFG = TrainConfig(epochs=1, batch_size=4, lr=3e-3, noise=None)
-RELEASE = Path(__file__).resolve().parents[2] / "shared" / "trtm_release"
+RELEASE = Path(__file__).resolve().parents[3] / "shared" / "trtm_release"
 
 
 def test_paired_gain_is_the_mean_difference_with_an_interval():

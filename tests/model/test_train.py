@@ -64,7 +64,7 @@ def test_reconstruct_the_authors_release_images(tiny_set, tmp_path):
 
     from trtm_bench.cli import main
 
-    release = Path(__file__).resolve().parents[2] / "shared" / "trtm_release" / "template_square" / "real" / "test"
+    release = Path(__file__).resolve().parents[3] / "shared" / "trtm_release" / "template_square" / "real" / "test"
     train(tiny_set, tmp_path / "model", TINY, TrainConfig(epochs=1, batch_size=4), progress=False)
     if release.is_dir():
         src = release / "000000.real_depth.png"
@@ -150,7 +150,7 @@ def test_profile_lr_overrides_the_train_section():
 
     from trtm_bench.model.train import train_config_from_params
 
-    with open(Path(__file__).resolve().parents[1] / "params.yaml") as fh:
+    with open(Path(__file__).resolve().parents[2] / "params.yaml") as fh:
         params = yaml.safe_load(fh)
     params["base"]["profile"] = "cpu"
     params["profiles"]["cpu"].update(lr=3e-3, lr_decay_every=7)
