@@ -116,7 +116,7 @@ _REGISTRATION = """Images are registered as the paper prescribes and as the auth
 pixel), the template's longest edge spanning 2/3 of the image side, seen by a pinhole 2.5 longest
 edges above the table; `depth_u8` is the authors' quantised encoding (17 values per cm, 204 at the
 table). The renderer reproduces the authors' simulated release PNGs (silhouette IoU >= 0.98, mean
-absolute difference <= 1.5 values on every one of the 60 samples; `tests/test_render_release.py`).
+absolute difference <= 1.5 values on every one of the 60 samples; `tests/render/test_render_release.py`).
 """
 
 _SHARDS_READING = """`from trtm_bench.data import load_dataset` reads a tier folder or a folder of tiers as a PyTorch
@@ -237,7 +237,7 @@ after the other, a row group at a time, so it never holds more than a few row gr
 (1.1) instead reads the whole file set into one table and converts each value in Python, which suits
 small sets and checks (about half a second a sample at 224 px).
 
-The arrays come back byte for byte as the generator stored them (trtm-bench's `tests/test_publish.py`
+The arrays come back byte for byte as the generator stored them (trtm-bench's `tests/data/test_publish.py`
 checks all three readers against the shards): `depth_u8` is a lossless 8-bit PNG; `height_m` keeps its float16
 values as numbers, since a 16-bit PNG of millimetres would round them; `silhouette` is a list of
 booleans, since a 1-bit PNG decodes to booleans stored as 0/255.
