@@ -1,8 +1,10 @@
 """The house rules of `shared/DESIGN.md`: a package imports only packages above it, never one below,
-and no module reaches itself through its imports."""
+and no module reaches itself through its imports; the public functions and classes of the packages in
+`DOCUMENTED` carry docstrings."""
 
 from __future__ import annotations
 
+import ast
 from pathlib import Path
 
 from trtm_bench.sources import _dotted, _module_file, imported_modules
@@ -12,6 +14,8 @@ PACKAGE = ROOT / "trtm_bench"
 # Top to bottom; the top-level helpers (io, errors, sources, config) may be imported by anyone.
 LAYERS = ["cloth", "render", "robot", "log", "data", "model", "eval", "manip", "gap", "report", "bench"]
 HELPERS = {"io", "errors", "sources", "config", "__init__"}
+# Packages whose every public function, method and class (name without a leading `_`, nested ones too) has a docstring.
+DOCUMENTED = ("gap", "manip")
 
 
 def _package(f: Path) -> str:
@@ -84,3 +88,48 @@ def test_stages_call_the_library_not_a_command_line():
         if clis:
             through_cli[f.name] = clis
     assert through_cli == {}
+
+
+def _undocumented(folder: Path) -> tuple[int, list[str]]:
+    """How many public functions, methods and classes the modules under `folder` define (a name without a
+    leading `_`, at any depth: nested functions, methods of private classes), and those without a docstring
+    as "path:line dotted.name" in file and line order."""
+    checked, missing = 0, []
+    for f in sorted(folder.rglob("*.py")):
+        tree = ast.parse(f.read_text(), filename=str(f))
+        todo = [(tree, "")]
+        while todo:
+            node, prefix = todo.pop()
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    name = prefix + child.name
+                    if not child.name.startswith("_"):
+                        checked += 1
+                        if ast.get_docstring(child) is None:
+                            missing.append((str(f.relative_to(folder.parent)), child.lineno, name))
+                    todo.append((child, name + "."))
+                else:  # defs inside if / with / try blocks keep the enclosing name
+                    todo.append((child, prefix))
+    return checked, [f"{path}:{line} {name}" for path, line, name in sorted(missing)]
+
+
+def test_undocumented_finds_every_public_name_without_a_docstring(tmp_path):
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "mod.py").write_text(
+        'def shown():\n    """Doc."""\n\n'
+        "def bare():\n    def inner():\n        pass\n\n"
+        "class _Hidden:\n    def method(self):\n        pass\n\n    def _private(self):\n        pass\n\n"
+        'class Shown:\n    """Doc."""\n\n    if True:\n        def branch(self):\n            pass\n')
+    checked, missing = _undocumented(tmp_path / "pkg")
+    assert checked == 6
+    assert missing == ["pkg/mod.py:4 bare", "pkg/mod.py:5 bare.inner", "pkg/mod.py:9 _Hidden.method",
+                       "pkg/mod.py:19 Shown.branch"]
+
+
+def test_public_functions_and_classes_have_docstrings():
+    missing = []
+    for package in DOCUMENTED:
+        checked, undocumented = _undocumented(PACKAGE / package)
+        assert checked > 50, f"{package}: only {checked} public definitions found"
+        missing += undocumented
+    assert missing == [], f"{len(missing)} without a docstring:\n" + "\n".join(missing)
