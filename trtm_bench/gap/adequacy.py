@@ -125,7 +125,7 @@ def whiteness(z: np.ndarray, alpha: float = GOF_ALPHA) -> dict[str, Any]:
 
 
 def depth_whiteness(scorer: Scorer, heights: np.ndarray, spec: ModelSpec, alpha: float = GOF_ALPHA) -> dict[str, Any]:
-    """`whiteness` of the depth residual of the model's rendered `heights` `[N, H, W]` on `scorer`'s
+    """`whiteness` of the depth residual of the model's rendered `heights` `[N, H, W]` (m) on `scorer`'s
     episodes, standardised by the scorer's noise model, on pixels `EDGE_PX` inside both silhouettes."""
     resid, sigma = scorer.depth_terms(heights, spec)
     meas = scorer.observed.heights
@@ -145,6 +145,7 @@ class _Values:
     spread2: float = 0.0
 
     def add(self, r: np.ndarray, sigma2: np.ndarray, spread2: np.ndarray) -> None:
+        """Add residuals `r` `[K]` (m) with their noise and ensemble variances `sigma2`, `spread2` `[K]` (m^2)."""
         self.z2 += float(np.sum(r ** 2 / (sigma2 + spread2)))
         self.n += int(r.size)
         self.r2 += float(np.sum(r ** 2))
@@ -152,10 +153,14 @@ class _Values:
         self.spread2 += float(np.sum(spread2))
 
     def merge(self, other: _Values) -> None:
+        """Add the sums of `other` (another episode's values of the same observable)."""
         self.z2 += other.z2; self.n += other.n; self.r2 += other.r2
         self.sigma2 += other.sigma2; self.spread2 += other.spread2
 
     def record(self, alpha: float) -> dict[str, Any]:
+        """The JSON-ready test of the values: chi^2 (one degree per value) and its p, the ratio
+        sqrt(mean z^2), rms residual / noise / spread (m), and whether it rejects at `alpha` by more than
+        `MATERIAL_RATIO`; `{"values": 0}` when there are none."""
         if not self.n:
             return {"values": 0}
         ratio = math.sqrt(self.z2 / self.n)
@@ -170,7 +175,7 @@ def assess(scorer: Scorer, spec: ModelSpec, pred: Prediction, members: list[Pred
            depth_sigma_m: float | None, keypoint_sigma_m: float | None, alpha: float = GOF_ALPHA) -> dict[str, Any]:
     """Goodness of fit of `spec` (its prediction `pred`) on the episodes of `scorer`, with the ensemble
     predictions `members` for the sensitivity (module docstring). `depth_sigma_m` / `keypoint_sigma_m`:
-    the measurement noise (None: depth estimated from the images, keypoints and tracks not tested).
+    the measurement noise, m (None: depth estimated from the images, keypoints and tracks not tested).
 
     Returns the JSON-ready verdict: `unexplained`, per observable (chi^2, degrees, p, ratio, rms of
     residual / noise / spread), per episode (the same, chaotic or not, holds the unexplained part or

@@ -108,7 +108,7 @@ def _sheet_counts(x, faces, pitch, ox, oy, out):
 
 def sheet_counts(vertices_m: np.ndarray, faces: np.ndarray, pitch: float = SAMPLE_M,
                  cell: int = CELL_SAMPLES) -> tuple[np.ndarray, float]:
-    """Sheets (triangles) over a grid of top-view sample points around each cloth, and the pitch.
+    """Sheets (triangles) over a grid of top-view sample points around each cloth, and the grid's pitch, m.
 
     Each cloth gets its own grid from its xy bounding box with one empty 2 mm cell around it, rows
     growing with y; the grid side is a multiple of `cell`.
@@ -144,6 +144,8 @@ def contour_length(fraction: np.ndarray) -> np.ndarray:
     ia, ib, ic, id_ = a >= 0.5, b >= 0.5, c >= 0.5, d >= 0.5
 
     def cut(p, q):
+        """Where the contour at 1/2 crosses the side from corner value p to q, as a fraction of the side
+        from p in [0, 1] (1/2 where p == q): `[K]` for the `[K]` crossed squares."""
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.clip(np.where(p != q, (0.5 - p) / (q - p), 0.5), 0.0, 1.0)
 
@@ -153,6 +155,7 @@ def contour_length(fraction: np.ndarray) -> np.ndarray:
     crossed = np.stack([ia != ib, ib != ic, id_ != ic, ia != id_])
 
     def dist(i, j):
+        """Distance between the crossings of sides i and j (0 top, 1 right, 2 bottom, 3 left), cells: `[K]`."""
         return np.hypot(points[i][0] - points[j][0], points[i][1] - points[j][1])
 
     n_cross = crossed.sum(axis=0)
@@ -205,7 +208,7 @@ def face_pairs(template: ClothTemplate) -> np.ndarray:
 
 def dihedral_angles(vertices_m: np.ndarray, template: ClothTemplate) -> np.ndarray:
     """Angle between the normals of every pair of neighbouring triangles, degrees (0 = flat; NaN where a
-    triangle has collapsed): `[B, V, 3]` -> `[B, P]`."""
+    triangle has collapsed): `[B, V, 3]` m -> `[B, P]` (P the pairs of `face_pairs`)."""
     x = np.asarray(vertices_m, dtype=np.float64)
     f = template.faces
     n = np.cross(x[:, f[:, 1]] - x[:, f[:, 0]], x[:, f[:, 2]] - x[:, f[:, 0]])
@@ -247,7 +250,7 @@ def statistic_matrix(stats: dict[str, np.ndarray]) -> np.ndarray:
 
 def split_halves(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A seeded split of n samples into a fit half (the larger by one for odd n) and a held-out half:
-    two sorted, disjoint index arrays that together cover range(n)."""
+    two sorted, disjoint index arrays that together cover range(n), `[ceil(n / 2)]` and `[floor(n / 2)]`."""
     if n < 2:
         raise ValueError(f"n: expected at least 2 samples to split, got {n}")
     perm = np.random.default_rng(seed).permutation(n)
@@ -267,6 +270,7 @@ class EnergyTest:
     n_b: int
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as a JSON-ready dict."""
         return asdict(self)
 
 
@@ -307,7 +311,9 @@ def energy_test(a: np.ndarray, b: np.ndarray, n_perm: int = N_PERMUTATIONS, seed
     total = dist.sum()
 
     def energy(labels: np.ndarray) -> np.ndarray:
-        # labels [P, N] 1.0 for rows of a: block sums of dist from two matrix products
+        """E of every relabelling: labels `[P, N_a + N_b]` (1.0 for the rows taken as a) -> `[P]`,
+        standardised units."""
+        # block sums of dist from two matrix products
         in_a = labels @ dist
         s_aa = (in_a * labels).sum(axis=1)
         s_ab = (in_a * (1.0 - labels)).sum(axis=1)
@@ -329,7 +335,8 @@ def energy_test(a: np.ndarray, b: np.ndarray, n_perm: int = N_PERMUTATIONS, seed
 @dataclass(frozen=True)
 class StatisticComparison:
     """One statistic, simulated against target: both means with intervals, the difference
-    (simulated minus target) with its interval, and two-sample p-values."""
+    (simulated minus target) with its interval, and two-sample p-values. Means and differences are
+    in the statistic's own unit (`STATISTICS`: mm, degrees, or dimensionless)."""
 
     statistic: str
     simulated: Interval
@@ -342,6 +349,8 @@ class StatisticComparison:
     p_holm: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready record: both means with intervals, the difference and its interval, and the
+        Mann-Whitney, KS and Holm p-values."""
         return {"statistic": self.statistic, "simulated": self.simulated.to_dict(), "target": self.target.to_dict(),
                 "difference": self.difference, "difference_interval": [self.difference_low, self.difference_high],
                 "p_mann_whitney": self.p_value, "p_ks": self.p_ks, "p_holm": self.p_holm}

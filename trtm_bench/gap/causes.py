@@ -82,6 +82,7 @@ class Cause:
 
     @property
     def simulated(self) -> bool:
+        """Whether fitting the cause needs new simulations (a physics or gripper cause)."""
         return self.layer in (PHYSICS, GRIPPER)
 
     @property
@@ -90,6 +91,7 @@ class Cause:
         return self.name != "depth_noise"
 
     def baseline_values(self) -> tuple[float, ...]:
+        """The parameters' baseline values, each in its `Parameter.unit`: `[P]`."""
         return tuple(p.baseline for p in self.parameters)
 
 
@@ -109,6 +111,7 @@ def _aniso(spec: ModelSpec, values: tuple[float, ...]) -> ModelSpec:
 
 def _field(name: str) -> Callable[[ModelSpec, tuple[float, ...]], ModelSpec]:
     def apply(spec: ModelSpec, values: tuple[float, ...]) -> ModelSpec:
+        """`spec` with the cloth parameter `name` set to `values[0]` (in the parameter's unit)."""
         return spec.replace(params=spec.params.replace(**{name: float(values[0])}))
     return apply
 

@@ -10,6 +10,8 @@ log = logging.getLogger(__name__)
 
 
 def cmd_gap(args: argparse.Namespace) -> int:
+    """Run `trtm-bench gap` from its parsed arguments (`run_gap`) and print the named causes and the
+    verdict; returns the exit status 0."""
     from trtm_bench.gap.pipeline import run_gap
 
     data = run_gap(args.measured, args.out, causes=[c for c in args.causes.split(",") if c] if args.causes else None,

@@ -41,7 +41,11 @@ SEED_OFFSET = 5_000
 def paired_gain(before: np.ndarray, after: np.ndarray, n_resamples: int = 2000, seed: int = 0,
                 confidence: float = 0.95) -> dict[str, Any]:
     """Mean of `before - after` over the pairs where both are finite, with a percentile bootstrap
-    interval (`eval.bootstrap.bootstrap_paired_difference`; NaN bounds for fewer than 2 pairs)."""
+    interval (`eval.bootstrap.bootstrap_paired_difference`; NaN bounds for fewer than 2 pairs).
+
+    Shapes: before, after `[N]`, one value per image in the metric's unit (L_sil %, L_cham mm); mean
+    and bounds in that unit.
+    """
     iv = bootstrap_paired_difference(before, after, confidence=confidence, n_resamples=n_resamples, seed=seed,
                                      min_n=2)
     nan = float("nan")
@@ -100,6 +104,8 @@ def run_downstream(extension: str | Path, reference: str | Path, release: str | 
                                "sources": {s: ev["sources"][s].get("metrics") for s in sources}}
         per_sample[arm] = {s: {str(r["id"]): r for r in ev["sources"][s].get("samples") or []} for s in sources}
     def column(arm: str, s: str, keys: list[str], m: str) -> np.ndarray:
+        """Metric `m` of arm `arm` on source `s` for the images `keys`, in its unit (L_sil %, L_cham mm):
+        `[K]` float64, NaN where missing."""
         vals = [per_sample[arm][s][k].get(m) for k in keys]
         return np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
 
@@ -131,4 +137,5 @@ def downstream_markdown(result: dict[str, Any]) -> str:
 
 
 def write_downstream_report(result: dict[str, Any], path: str | Path) -> None:
+    """Write the report section of a `run_downstream` result (`downstream_markdown`) to `path`, atomically."""
     atomic_write_text(path, downstream_markdown(result))

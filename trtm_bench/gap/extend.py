@@ -51,7 +51,8 @@ BOUNDS = {
 
 
 def extension_dict(spec: ModelSpec, named: list[str], depth_sigma_m: float | None = None) -> dict[str, Any]:
-    """The three layers of a model as plain data (SI units)."""
+    """The three layers of a model as plain data (SI units); `depth_sigma_m`, the i.i.d. depth noise
+    sigma0 in m, becomes the noise's `a_m` (0 when None)."""
     return {
         "named_causes": list(named),
         "cloth": spec.params.to_dict(),
@@ -65,7 +66,8 @@ def extension_dict(spec: ModelSpec, named: list[str], depth_sigma_m: float | Non
 
 def write_extension(out: str | Path, spec: ModelSpec, named: list[str], depth_sigma_m: float | None = None
                     ) -> dict[str, Path]:
-    """Write ``cloth_params.yaml`` and ``extension.yaml`` into `out`; returns their paths."""
+    """Write ``cloth_params.yaml`` and ``extension.yaml`` into `out` (`extension_dict`; `depth_sigma_m` in
+    m); returns their paths."""
     out = Path(out)
     data = extension_dict(spec, named, depth_sigma_m)
     header = ("# Written by `trtm-bench gap`: the simulator parameters of the extended model.\n"
@@ -87,6 +89,7 @@ class _BoundedSafeLoader(yaml.SafeLoader):
     _depth = 0
 
     def compose_node(self, parent: Any, index: Any) -> Any:
+        """PyYAML's node composer, refusing an alias or a node nested deeper than `MAX_YAML_DEPTH`."""
         if self.check_event(yaml.AliasEvent):
             raise yaml.composer.ComposerError(None, None, "an alias (*name); anchors and aliases are not used "
                                               "in these files", self.peek_event().start_mark)

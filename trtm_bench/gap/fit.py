@@ -119,6 +119,7 @@ class FailureTally:
         return bool(failed)
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready tally (a fit's `simulation_failures` in gap.json)."""
         return {"candidates_evaluated": self.candidates, "candidates_excluded": self.excluded,
                 "simulations": self.simulations, "failed_simulations": self.failed_simulations,
                 "failed_episodes": dict(self.episodes), "fittable": self.fittable,
@@ -143,7 +144,10 @@ def _finite_or_none(values: list[float]) -> list[float | None]:
 class CauseFit:
     """One cause fitted in one round.
 
-    Shapes: values, low, high `[P]` (one per parameter); gains `[N_test]` nats.
+    Shapes: values, low, high `[P]` (one per parameter, each in its `units`); gains `[N_test]` nats
+    (a held-out episode's NLL under the current model minus under the fit); train_gain: the same
+    summed over the training episodes, nats; gain_low, gain_high: the bootstrap interval of the mean
+    gain, nats/episode.
     """
 
     name: str
@@ -168,13 +172,17 @@ class CauseFit:
 
     @property
     def fittable(self) -> bool:
+        """False when every candidate of the screening fit rested on a failed simulation."""
         return self.failures.fittable
 
     @property
     def gain(self) -> float:
+        """Mean held-out gain, nats/episode (NaN without gains)."""
         return float(np.mean(self.gains)) if len(self.gains) else float("nan")
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready record of a round in gap.json: parameters with units and intervals, gains in
+        nats, the failure tally (non-finite numbers as None)."""
         values, low, high = (_finite_or_none(x) for x in (self.values, self.low, self.high))
         return {"cause": self.name, "round": self.round,
                 "parameters": {p: {"value": v, "low": lo, "high": hi, "unit": u}
@@ -191,7 +199,12 @@ class CauseFit:
 
 @dataclass
 class GapResult:
-    """What the analysis found: named causes, the extended model, and errors before and after."""
+    """What the analysis found: named causes, the extended model, and errors before and after.
+
+    Shapes: train `[N_train]`, test `[N_test]` episode indices into the measured set; depth_sigma_m,
+    keypoint_sigma_m: the noise the scores used, m; errors: "baseline" / "extended" ->
+    `PairedAnalysis.errors`.
+    """
 
     kind: str
     named: list[str]
@@ -214,9 +227,11 @@ class GapResult:
         return self.adequacy.get("unexplained") if self.adequacy else None
 
     def fits(self, name: str) -> list[CauseFit]:
+        """Every round's fit of cause `name`, in round order."""
         return [f for r in self.rounds for f in r if f.name == name]
 
     def named_fit(self, name: str) -> CauseFit:
+        """The fit with which cause `name` was named (StopIteration when it was not named)."""
         return next(f for r in self.rounds for f in r if f.name == name and f.named)
 
 
@@ -225,7 +240,7 @@ def bootstrap_mean_interval(values: np.ndarray, level: float, rng: np.random.Gen
     """The percentile bootstrap interval of the mean with `level` in each tail (a one-sided test at
     `level` reads its lower bound): `eval.bootstrap.bootstrap_mean` at confidence 1 - 2 level, drawn
     from `rng`. Any non-finite value (an episode whose likelihood is undefined) leaves the interval
-    undefined: (NaN, NaN), nothing drawn. Returns (low, high)."""
+    undefined: (NaN, NaN), nothing drawn. Returns (low, high), in the unit of `values` `[N]`."""
     values = np.asarray(values, dtype=np.float64)
     if not np.isfinite(values).all():
         return float("nan"), float("nan")
@@ -234,7 +249,8 @@ def bootstrap_mean_interval(values: np.ndarray, level: float, rng: np.random.Gen
 
 
 def split_episodes(measured: MeasuredSet, seed: int = 0, test_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """Train and test episode indices: the table's split column, else a seeded draw."""
+    """Train and test episode indices, `[N_train]` and `[N_test]` int64: the table's split column, else
+    a seeded draw of `test_fraction` of the episodes for test."""
     splits = [e.split for e in measured.episodes]
     if all(s in ("train", "test") for s in splits):
         train = np.flatnonzero([s == "train" for s in splits]); test = np.flatnonzero([s == "test" for s in splits])
@@ -571,6 +587,9 @@ class PairedAnalysis:
         target = np.where(both, target, 0.0)
 
         def normal_equations(fit: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            """Every episode's weighted normal equations, A^T W A `[N, K, K]` and A^T W y `[N, K]` (y the
+            height residual, m), K = 2 per cause; W = 1 / sigma^2, times each pixel's inlier probability
+            at `fit` `[K]` when given."""
             # iteratively reweighted from plain least squares: pixels the mixture deems outliers at
             # the current fit weigh nothing
             if fit is None:
@@ -581,6 +600,9 @@ class PairedAnalysis:
                     np.einsum("nhw,nhwi,nhw->ni", w, design, target))
 
         def solve(index: np.ndarray) -> np.ndarray:
+            """Coefficients `[K]` from the normal equations summed over the episodes `index` `[M]` (repeats
+            allowed: a bootstrap draw), two per cause in `names` order (depth_calibration: scale, offset m;
+            tilt: gx, gy m/m)."""
             a, b = ata[index].sum(axis=0), atb[index].sum(axis=0)
             return np.linalg.lstsq(a + 1e-12 * np.eye(k), b, rcond=None)[0]
 
@@ -595,6 +617,8 @@ class PairedAnalysis:
 
     # --- the stepwise search ------------------------------------------------------------------
     def run(self) -> GapResult:
+        """The stepwise search of the module docstring: named causes, the extended model, every round's
+        fits, held-out errors of the baseline and the extension, and the extension's goodness of fit."""
         current = self.base
         named: list[str] = []
         rounds: list[list[CauseFit]] = []

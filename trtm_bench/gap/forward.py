@@ -84,6 +84,7 @@ class ModelSpec:
     noise_b: float = 0.0
 
     def replace(self, **changes) -> ModelSpec:
+        """A copy with the fields named in `changes` set (`dataclasses.replace`)."""
         return dataclasses.replace(self, **changes)
 
     @property
@@ -121,7 +122,10 @@ class Prediction:
 
 def failure_reason(status: int, vertices: np.ndarray, strain: float, strain_bound: float) -> str:
     """Why one simulated cloth has failed ("" when sound): the simulator's status, a non-finite
-    state, or its largest structural edge strain `strain` above `strain_bound`."""
+    state, or its largest structural edge strain `strain` above `strain_bound`.
+
+    Shapes: vertices `[V, 3]` m; strain, strain_bound: relative stretch (length / rest - 1).
+    """
     name = STATUS_NAMES.get(int(status), f"status {int(status)}")
     if name != "ok":
         return name
@@ -151,6 +155,12 @@ class EpisodeSimulator:
     largest structural edge strain against `strain_bound`); a failed one stops there. Results are
     cached by (physics, episodes, strain bound), so a grid of candidates shared by several analyses
     is simulated once.
+
+    Args:
+        template: the measured cloth; episodes: the paired episodes (initial state and programme each).
+        frame_dt: the simulator's frame, s.
+        device: "cpu" or "cuda"; cache: the shared result cache (a new one when None).
+        strain_bound: the largest structural edge strain (length / rest - 1) of a sound stop.
     """
 
     def __init__(self, template: ClothTemplate, episodes: list[MeasuredEpisode], frame_dt: float,
@@ -176,12 +186,13 @@ class EpisodeSimulator:
         self._episodes_key = h.hexdigest()
 
     def subset(self, index: np.ndarray) -> EpisodeSimulator:
-        """A simulator of some of the episodes, sharing the cache."""
+        """A simulator of the episodes at `index` `[M]`, sharing the cache."""
         return EpisodeSimulator(self.template, [self.episodes[i] for i in index], self.step.frame_dt,
                                 self.device, self.cache, self.strain_bound)
 
     @property
     def episode_ids(self) -> list[str]:
+        """The episodes' ids, in order: `[N]`."""
         return [e.episode_id for e in self.episodes]
 
     def run(self, spec: ModelSpec) -> Prediction:
@@ -239,8 +250,9 @@ class EpisodeSimulator:
 class Observed:
     """Measurements of a set of episodes stacked for scoring.
 
-    Shapes: heights `[N, H, W]` (-inf off cloth; all -inf for an episode without image), keypoints
-    `[N, 9, 3]` (NaN = not measured), tracks per episode `[F_e, 9, 3]`.
+    Shapes: heights `[N, H, W]` m above the table (-inf off cloth; all -inf for an episode without
+    image), keypoints `[N, 9, 3]` m (NaN = not measured), tracks per episode `[F_e, 9, 3]` m; cameras
+    `[N]` (`Registration`, None without one), has_image `[N]` bool.
     """
 
     heights: np.ndarray
@@ -251,6 +263,8 @@ class Observed:
 
     @staticmethod
     def of(measured: MeasuredSet, index: np.ndarray | None = None) -> Observed:
+        """The measurements of `measured`'s episodes at `index` `[M]` (all when None), stacked; heights
+        are `[N, 1, 1]`, all -inf, when no episode has an image."""
         eps = measured.episodes if index is None else [measured.episodes[i] for i in index]
         px = max((e.heights_m.shape[0] for e in eps if e.heights_m is not None), default=1)
         n_kp = len(measured.template.keypoints)
@@ -267,9 +281,12 @@ class Observed:
 
 
 def render_predictions(vertices: np.ndarray, faces: np.ndarray, cameras: list, has_image: np.ndarray) -> np.ndarray:
-    """Heights the model's camera sees for each episode (the measured episode's camera): `[N, H, W]`.
+    """Heights the model's camera sees for each episode (the measured episode's camera): `[N, H, W]` m
+    above the table, -inf off cloth and for an episode without image (`[N, 1, 1]` when none has one).
 
     Episodes whose cameras share pixel size, image size and height render as one batch.
+
+    Shapes: vertices `[N, V, 3]` m, faces `[F, 3]`, cameras `[N]`, has_image `[N]` bool -> `[N, H, W]`.
     """
     groups: dict[tuple, list[int]] = {}
     for i, cam in enumerate(cameras):
@@ -304,14 +321,24 @@ def camera_heights(cameras: list, default: float) -> np.ndarray:
 def sensor_heights(heights: np.ndarray, xy: np.ndarray, spec: ModelSpec) -> np.ndarray:
     """Heights the modelled sensor reports for true heights (`ModelSpec.calibration`).
 
-    Shapes: heights `[N, H, W]`, xy `[N, H, W, 2]` -> `[N, H, W]` (-inf stays -inf).
+    Shapes: heights `[N, H, W]` m, xy `[N, H, W, 2]` m (`pixel_world_xy`) -> `[N, H, W]` m (-inf stays -inf).
     """
     return spec.calibration.apply(heights, xy)
 
 
 @dataclass
 class Scorer:
-    """Per-episode negative log-likelihoods of measurements under a model (module docstring)."""
+    """Per-episode negative log-likelihoods of measurements under a model (module docstring).
+
+    Args:
+        observed: the measurements scored.
+        faces: `[F, 3]` triangles of the template (to render predictions).
+        depth_sigma_m, keypoint_sigma_m: the i.i.d. noise sigma0 of a depth pixel and sigma_kp of a
+            keypoint coordinate, m.
+        default_camera_height_m: the camera height where an episode's camera states none or is
+            orthographic, m (the distance d of the depth noise sigma0 + b d^2 counts from it).
+        keypoints: `[9]` vertex indices of the template's keypoints.
+    """
 
     observed: Observed
     faces: np.ndarray
@@ -326,10 +353,12 @@ class Scorer:
         self.cam_h = camera_heights(self.observed.cameras, self.default_camera_height_m)
 
     def rendered(self, pred: Prediction) -> np.ndarray:
+        """Heights each episode's camera sees of `pred`'s end states: `[N, H, W]` m (`render_predictions`)."""
         return render_predictions(pred.vertices, self.faces, self.observed.cameras, self.observed.has_image)
 
     def depth_terms(self, true_heights: np.ndarray, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (m; NaN where not both cloth) and per-pixel sigma (m): `[N, H, W]` each."""
+        """Residuals (m; NaN where not both cloth) and per-pixel sigma (m) of true heights `[N, H, W]` m
+        (before `spec`'s sensor layer): `[N, H, W]` each."""
         meas = self.observed.heights
         pred = sensor_heights(true_heights, self.xy, spec)
         both = np.isfinite(meas) & np.isfinite(pred)
@@ -346,7 +375,10 @@ class Scorer:
         return np.where(np.isfinite(d2), -np.logaddexp(_LOG_INLIER - g, _LOG_OUT_KP), 0.0)
 
     def nll(self, pred: Prediction, spec: ModelSpec, heights: np.ndarray | None = None) -> np.ndarray:
-        """Negative log-likelihood of every episode, nats: `[N]`."""
+        """Negative log-likelihood of every episode, nats: `[N]`.
+
+        `heights`: `pred` as rendered (`rendered`), `[N, H, W]` m; rendered here when None.
+        """
         heights = self.rendered(pred) if heights is None else heights
         meas = self.observed.heights
         out = np.zeros(len(meas))
@@ -408,7 +440,10 @@ def _expected_keypoint_nll(s: float) -> float:
 
 
 def inlier_weight(resid: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """Posterior probability that a depth residual is an inlier of the outlier mixture (0 where NaN)."""
+    """Posterior probability that a depth residual is an inlier of the outlier mixture (0 where NaN).
+
+    Shapes: resid, sigma `[N, H, W]` m (or any one shape) -> the same shape, in [0, 1].
+    """
     g = 0.5 * (np.nan_to_num(resid) / sigma) ** 2 + np.log(sigma) + _LOG_SQRT_2PI
     w = np.exp((_LOG_INLIER - g) - np.logaddexp(_LOG_INLIER - g, _LOG_OUT_DEPTH))
     return np.where(np.isfinite(resid), w, 0.0)
@@ -416,7 +451,12 @@ def inlier_weight(resid: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 def fit_noise_levels(observed: Observed, pred_heights: np.ndarray, pred: Prediction, keypoints: np.ndarray,
                      spec: ModelSpec) -> tuple[float, float]:
-    """Root-mean-square depth and keypoint residuals (m) of a model: the i.i.d. noise it implies."""
+    """Root-mean-square depth and keypoint residuals (m) of a model: the i.i.d. noise it implies.
+
+    Shapes: pred_heights `[N, H, W]` m (true heights, before `spec`'s sensor layer), keypoints `[9]`
+    vertex indices -> (depth rms, keypoint and track rms per coordinate), m; 1e-3 where there is
+    nothing to measure, at least 1e-5.
+    """
     meas = observed.heights
     pred_s = sensor_heights(pred_heights, pixel_world_xy(observed.cameras, meas.shape[-1]), spec)
     both = np.isfinite(meas) & np.isfinite(pred_s)

@@ -160,7 +160,13 @@ class MeasuredEpisode:
 
 @dataclass
 class MeasuredSet:
-    """A validated measured folder: its kind, cloth, stated noise and episodes."""
+    """A validated measured folder: its kind, cloth, stated noise and episodes.
+
+    depth_sigma_m, keypoint_sigma_m: the rig's stated noise, m (None: not stated); frame_dt: one frame
+    of the episodes and of their replay, s; camera_height_m: the depth camera's height above the
+    table, m (inf: orthographic); tier: the tier of unpaired observations ("" when not stated); meta:
+    measured.json.
+    """
 
     root: Path
     kind: str
@@ -178,6 +184,7 @@ class MeasuredSet:
 
     @property
     def image_px(self) -> int:
+        """Side of the episodes' depth images, px (0 without images or with images of several sizes)."""
         sizes = {e.heights_m.shape[0] for e in self.episodes if e.heights_m is not None}
         return sizes.pop() if len(sizes) == 1 else 0
 

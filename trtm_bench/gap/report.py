@@ -489,7 +489,11 @@ def _examples_figure(measured: np.ndarray, simulated: np.ndarray, n: int = 4) ->
 def write_unpaired_report(out: str | Path, result: UnpairedResult, source: str, measured_heights: np.ndarray,
                           simulated_heights: np.ndarray, extension_paths: dict[str, Path],
                           extra_lines: list[str] | None = None) -> dict[str, Any]:
-    """Write gap.md, gap.json and the figures of an unpaired analysis; returns the JSON content."""
+    """Write gap.md, gap.json and the figures of an unpaired analysis; returns the JSON content.
+
+    Shapes: measured_heights `[N_m, H, W]`, simulated_heights `[N_s, H, W]`, m above the table (-inf
+    off cloth); the first few of each are drawn as examples.
+    """
     out = Path(out)
     lib = make_causes(result.base)
     atomic_write_bytes(out / "gap_statistics.png", _stat_figure(result))

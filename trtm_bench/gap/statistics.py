@@ -44,7 +44,7 @@ STATISTICS = ("footprint_area_m2", "footprint_solidity", "footprint_elongation",
 def downsample(heights: np.ndarray, factor: int) -> np.ndarray:
     """Block means of cloth pixels over factor x factor blocks (cloth where at least half is cloth).
 
-    Shapes: `[..., H, W]` -> `[..., H / factor, W / factor]` (-inf off cloth).
+    Shapes: heights `[..., H, W]` m (-inf off cloth) -> `[..., H / factor, W / factor]` m (-inf off cloth).
     """
     if factor == 1:
         return heights
@@ -132,7 +132,8 @@ def image_statistics(heights: np.ndarray, pixel_m: float) -> dict[str, float]:
 
 
 def bank(images: np.ndarray, pixel_m: float) -> np.ndarray:
-    """Statistics of a stack of images: `[N, H, W]` -> `[N, S]` (columns in `STATISTICS` order)."""
+    """Statistics of a stack of height images (m above the table, -inf off cloth; `pixel_m` the pixel
+    side, m): `[N, H, W]` -> `[N, S]` (columns in `STATISTICS` order, each in its own unit)."""
     rows = []
     for im in images:
         stats = image_statistics(im, pixel_m)
@@ -142,7 +143,12 @@ def bank(images: np.ndarray, pixel_m: float) -> np.ndarray:
 
 @dataclass
 class Comparison:
-    """Two-sample comparison of one statistic: measured minus simulated."""
+    """Two-sample comparison of one statistic: measured minus simulated.
+
+    Means, difference and its interval (low, high) are in the statistic's own unit (by its name's
+    suffix: _m m, _m2 m^2, _per_m 1/m; dimensionless otherwise); p_value from permutations, p_holm
+    Holm-adjusted over the bank.
+    """
 
     statistic: str
     measured_mean: float
@@ -155,9 +161,11 @@ class Comparison:
 
     @property
     def significant(self) -> bool:
+        """Holm-adjusted p below 0.05."""
         return self.p_holm < 0.05
 
     def to_dict(self) -> dict[str, float | str | bool]:
+        """The JSON-ready record (gap.json's `statistics`)."""
         return {"statistic": self.statistic, "measured_mean": self.measured_mean,
                 "simulated_mean": self.simulated_mean, "difference": self.difference,
                 "interval": [self.low, self.high], "p_value": self.p_value, "p_holm": self.p_holm,
@@ -203,6 +211,10 @@ def compare(measured: np.ndarray, simulated: np.ndarray, rng: np.random.Generato
 
 
 def distance(measured: np.ndarray, simulated: np.ndarray, scale: np.ndarray) -> float:
-    """Sum over statistics of the squared difference of means in units of `scale` (a discrepancy score)."""
+    """Sum over statistics of the squared difference of means in units of `scale` (a discrepancy score).
+
+    Shapes: measured `[N_m, S]`, simulated `[N_s, S]` (`bank`), scale `[S]` in each statistic's unit
+    -> a dimensionless float (NaN values skipped).
+    """
     d = (np.nanmean(measured, axis=0) - np.nanmean(simulated, axis=0)) / scale
     return float(np.nansum(d ** 2))

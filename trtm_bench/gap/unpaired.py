@@ -45,7 +45,13 @@ UNPAIRED_CAUSES = ("thickness", "bending", "anisotropy", "friction", "air_drag",
 
 @dataclass
 class UnpairedFit:
-    """One cause fitted to the measured distribution."""
+    """One cause fitted to the measured distribution.
+
+    values: one per parameter, each in its `units`; train_gain, gain: the baseline's discrepancy
+    (`statistics.distance`, dimensionless) minus the fit's on the training and the held-out images;
+    gain_low, gain_high: the bootstrap quantiles alpha / m and 1 - alpha / m of the held-out gain (m
+    the causes tried).
+    """
 
     name: str
     parameters: list[str]
@@ -58,6 +64,7 @@ class UnpairedFit:
     significant: bool = False
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready record (gap.json's `causes`; gains in discrepancy units)."""
         return {"cause": self.name, "parameters": {p: {"value": v, "unit": u} for p, u, v in
                                                    zip(self.parameters, self.units, self.values)},
                 "train_gain": self.train_gain, "heldout_gain": self.gain,
@@ -66,7 +73,11 @@ class UnpairedFit:
 
 @dataclass
 class UnpairedResult:
-    """Residual table, ranked causes and the named ones."""
+    """Residual table, ranked causes and the named ones.
+
+    Shapes: measured_stats `[N_m, S]`, simulated_stats `[N_s, S]` (the baseline's; `statistics.bank`,
+    columns in `STATISTICS` order); image_px: the analysis images' side, px.
+    """
 
     kind: str
     comparisons: list[Comparison]
@@ -127,7 +138,8 @@ class DistributionSimulator:
         return self.cache[key][0]
 
     def observed(self, spec: ModelSpec, noise_seed: int = 1) -> np.ndarray:
-        """Heights the modelled sensor reports for the simulated set (calibration, tilt, noise)."""
+        """Heights the modelled sensor reports for the simulated set (calibration, tilt, noise): `[N, H, W]`
+        m, -inf off cloth; the noise drawn from `noise_seed`."""
         h = self.heights(spec)
         px = h.shape[-1]
         rows, cols = np.meshgrid(np.arange(px) + 0.5, np.arange(px) + 0.5, indexing="ij")
@@ -141,6 +153,7 @@ class DistributionSimulator:
 
     @property
     def camera_height(self) -> float:
+        """The modelled camera's height above the table, m: 2.5 longest edges of the cloth."""
         return 2.5 * self.template.longest_edge
 
 
@@ -199,6 +212,8 @@ class UnpairedAnalysis:
         return [(float(x), float(y)) for x in a for y in b]
 
     def run(self) -> UnpairedResult:
+        """Compare the baseline's image statistics with the measured ones, fit every cause on the training
+        images and score it on the held-out ones (module docstring); the best significant cause is named."""
         base_stats = self._stats(self.base)
         comparisons = compare(self.meas_stats, base_stats, self.rng, self.n_boot)
         d_train0 = self._d(self.train, base_stats)

@@ -35,6 +35,7 @@ def _groups(text: str) -> list[int]:
 
 
 def cmd_querying(args: argparse.Namespace) -> int:
+    """Run `trial querying` (`make_querying`) and print each target's first level; returns the exit status 0."""
     lists = make_querying(args.out, template=args.template, groups=args.groups, tolerance=args.tolerance,
                           fling=json.loads(args.fling) if args.fling else None, robot=args.robot,
                           cloth_model=args.cloth_model)
@@ -44,6 +45,7 @@ def cmd_querying(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """Run `trial train` (`train_baseline`) and print the baseline's file and last losses; returns 0."""
     history = train_baseline(args.baseline, args.out, samples=args.samples, epochs=args.epochs, seed=args.seed,
                              template=args.template)
     for line in baseline_lines(args.out, args.baseline, history):
@@ -80,6 +82,7 @@ def _options(args: argparse.Namespace) -> TrialOptions:
 
 
 def cmd_dual_arm(args: argparse.Namespace) -> int:
+    """Run (or finish) `trial dual-arm` (`run_dual_arm`) and print the summary lines; returns 0."""
     summary = run_dual_arm(args.out, args.target, _options(args), policy=args.policy, querying=args.querying,
                            value_net=args.value_net, fling=json.loads(args.fling) if args.fling else None,
                            candidates=args.candidates, variants=args.variant, partial_levels=args.partial_levels,
@@ -90,6 +93,7 @@ def cmd_dual_arm(args: argparse.Namespace) -> int:
 
 
 def cmd_single_arm(args: argparse.Namespace) -> int:
+    """Run (or finish) `trial single-arm` (`run_single_arm`) and print the summary lines; returns 0."""
     summary = run_single_arm(args.out, _options(args), policy=args.policy, vcd=args.vcd, shots=args.shots)
     for line in trials_lines(args.out, summary):
         print(line)

@@ -140,20 +140,24 @@ class RobotExecutor:
         self.close()
 
     def close(self) -> None:
+        """Close the pybullet collision checker if one is open; a second call does nothing."""
         if self.bullet is not None:
             self.bullet.close()
             self.bullet = None
 
     @property
     def urdf(self) -> str:
+        """The robot's URDF text (its body at `base_xyz`), which the trials' episodes carry."""
         return self.robot.urdf
 
     @property
     def joint_names(self) -> tuple[str, ...]:
+        """The joints in `q` order: `[nq]` names (14 arm joints, 4 finger joints)."""
         return self.robot.joint_names
 
     @property
     def home(self) -> np.ndarray:
+        """The rest posture, fingers open: `[nq]` rad (arm joints) and m (fingers)."""
         return self.robot.home
 
     def order(self, picks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +167,8 @@ class RobotExecutor:
         return order_picks(picks, self.robot)
 
     def solve(self, traj: GripperTrajectory, index: int, seed: int) -> ExecutionReport:
-        """Joint trajectory of cloth `index` of `traj` and which of its grasps the robot misses."""
+        """Joint trajectory of cloth `index` of `traj` (IK restarts seeded by `seed`) and which of its
+        grasps the robot misses (`ExecutionReport`: missed `[G]`, held `[T, G]` bool)."""
         from trtm_bench.robot import solve_gripper_trajectory
 
         jt = solve_gripper_trajectory(self.robot, traj, index, seed=seed, checker=self.bullet)

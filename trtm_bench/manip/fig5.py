@@ -64,6 +64,8 @@ def collect_table(trials: str | Path) -> pd.DataFrame:
     rows = []
 
     def add(panel: str, target: str, method: str, summary: dict, key: str, step: int) -> None:
+        """One row per tier of `summary` for metric `key` at `step`: mean and interval in %, and the
+        paper's value (%) on the final step's row over all tiers."""
         for tier, entry in summary["tiers"].items():
             m = entry.get(key) or {}
             paper = PAPER.get((panel, target, method), (np.nan, ""))

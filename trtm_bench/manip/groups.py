@@ -40,6 +40,7 @@ def group_members(template: ClothTemplate, per_side: int = GROUPS_PER_SIDE, bloc
     top = template.layers - 1
 
     def starts(n: int) -> np.ndarray:
+        """First row (or column) of each block along a side of `n` vertices: `[per_side]` int64."""
         if (n - block) == stride * (per_side - 1):
             return np.arange(per_side) * stride
         return np.round(np.linspace(0, n - block, per_side)).astype(np.int64)

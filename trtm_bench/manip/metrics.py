@@ -65,8 +65,8 @@ def _centred_masks(vertices: np.ndarray, faces: np.ndarray, pixel: float, size: 
 
 def target_masks(template: ClothTemplate, target: str, n_angles: int = 180, pixel: float = SIL_PIXEL_M,
                  size: int | None = None) -> np.ndarray:
-    """The target's centred silhouette at `n_angles` yaw angles over a full turn:
-    `[n_angles, S, S]` bool (S covers the template's diagonal twice)."""
+    """The target's centred silhouette at `n_angles` yaw angles over a full turn, in top-view cells of
+    `pixel` m: `[n_angles, S, S]` bool (S = `size`, by default covering the template's diagonal twice)."""
     size = size or _size(template, pixel)
     x = target_vertices(template, target)
     angles = 2 * np.pi * np.arange(n_angles) / n_angles

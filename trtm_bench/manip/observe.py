@@ -68,7 +68,8 @@ def render_observation(vertices: np.ndarray, template: ClothTemplate, image_px: 
     `rng`: one generator per cloth (cloth b's noise drawn from `rng[b]` alone) or one for the batch
     (the noise of all cloths drawn at once).
 
-    Shapes: vertices `[B, V, 3]` -> depth `[B, S, S]` uint8, heights `[B, S, S]` m, batched registration.
+    Shapes: vertices `[B, V, 3]` m -> depth `[B, S, S]` uint8 (S = `image_px`), heights `[B, S, S]` m,
+    batched registration.
     """
     reg = register(vertices, template, image_px)
     heights = render_heights(vertices, template.faces, reg)
@@ -95,7 +96,7 @@ class GroundTruthSource:
         self.sensor = make_sensor(noise) if noise else None
 
     def __call__(self, vertices: np.ndarray, rng: Streams) -> View:
-        """The view of cloths `vertices [B, V, 3]`; `rng`: the sensor noise's (see `render_observation`)."""
+        """The view of cloths `vertices [B, V, 3]` (m); `rng`: the sensor noise's (see `render_observation`)."""
         depth, heights, reg = render_observation(vertices, self.template, self.image_px, self.sensor, rng)
         return View(depth, heights, reg, np.array(vertices, dtype=np.float64), visibility(vertices, self.template),
                     self.name)
@@ -131,7 +132,7 @@ class ReconstructionSource:
         return cls(load_model(path, template)[0], template, **kwargs)
 
     def __call__(self, vertices: np.ndarray, rng: Streams) -> View:
-        """The view of cloths `vertices [B, V, 3]`; `rng`: the sensor noise's (see `render_observation`)."""
+        """The view of cloths `vertices [B, V, 3]` (m); `rng`: the sensor noise's (see `render_observation`)."""
         from trtm_bench.model.infer import predict
 
         depth, heights, reg = render_observation(vertices, self.template, self.image_px, self.sensor, rng)

@@ -80,6 +80,8 @@ class QueryingPolicy:
         self.members = G.group_members(template)
 
     def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One pair per cloth of `view` (`query_pair` on the groups of the mesh in hand): picks `[2, 2]`
+        xy (m) at the two groups' positions; `rng` is not drawn from."""
         pos, vis, counts = _groups(view, self.members)
         out = []
         for b in range(len(pos)):
@@ -215,6 +217,9 @@ class RolloutQueryingPolicy:
         return xy[shown[int(np.argmin(np.linalg.norm(ref[shown] - position[None, :2], axis=1)))]].copy()
 
     def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One pair per cloth of `view`: its candidates (class docstring) flipped in one batched
+        simulation, the best-scoring one taken; picks `[2, 2]` xy (m) in the order simulated. `rng` is
+        not drawn from."""
         pos, vis, counts = _groups(view, self.query.members)
         owner, pairs, levels, picks, variant, kinds = [], [], [], [], [], []
         for b in range(len(pos)):
@@ -296,7 +301,7 @@ class RandomPairPolicy:
 def fit_canonical(rest_xy: np.ndarray, current_xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Canonical target positions: `rest_xy` moved by the weighted 2D rigid fit (Kabsch) onto `current_xy`.
 
-    Shapes: rest_xy, current_xy `[G, 2]`, weights `[G]` -> `[G, 2]`.
+    Shapes: rest_xy, current_xy `[G, 2]` m, weights `[G]` (uniform when their sum is not positive) -> `[G, 2]` m.
     """
     w = np.asarray(weights, dtype=np.float64)
     if w.sum() <= 0:
@@ -326,6 +331,8 @@ class DragPolicy:
         self.rest_xy = G.group_positions(template.vertices_rest, self.members)[:, :2]
 
     def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One drag per cloth of `view`: picks `[pick, place]` `[2, 2]` xy (m), from the farthest visible
+        group's position to its canonical target; `rng` is not drawn from."""
         pos, vis, _ = _groups(view, self.members)
         out = []
         for b in range(len(pos)):

@@ -153,7 +153,11 @@ def group_symmetries(template: ClothTemplate, per_side: int = G.GROUPS_PER_SIDE)
 
 
 def symmetrise(pairs: np.ndarray, scores: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
-    """Each pair's score averaged over its symmetric images present in `pairs` (NaNs skipped)."""
+    """Each pair's score averaged over its symmetric images present in `pairs` (NaNs skipped).
+
+    Shapes: pairs `[P, 2]` group indices, scores `[P]`, symmetries `[S, G]` -> `[P]` (NaN where the
+    pair's own score is).
+    """
     index = {(int(i), int(j)): k for k, (i, j) in enumerate(pairs)}
     out = np.full(len(pairs), np.nan)
     for k, (i, j) in enumerate(pairs):
@@ -165,7 +169,10 @@ def symmetrise(pairs: np.ndarray, scores: np.ndarray, symmetries: np.ndarray) ->
 
 
 def band_levels(pairs: np.ndarray, scores: np.ndarray, tolerance: float) -> list[list[list[int]]]:
-    """Pairs banded into levels of scores within `tolerance` of each level's best (NaN dropped)."""
+    """Pairs banded into levels of scores within `tolerance` of each level's best (NaN dropped).
+
+    Shapes: pairs `[P, 2]` group indices, scores `[P]` -> levels, best first, each a list of [i, j] pairs.
+    """
     order = [int(k) for k in np.argsort(-scores, kind="stable") if np.isfinite(scores[k])]
     levels: list[list[list[int]]] = []
     top = None
@@ -211,6 +218,7 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
     symmetries = group_symmetries(template)
 
     def listed(values: np.ndarray) -> list[float | None]:
+        """Scores `[P]` as JSON: rounded to 5 decimals, None where not finite."""
         return [None if not np.isfinite(v) else round(float(v), 5) for v in values]
 
     for target in targets:

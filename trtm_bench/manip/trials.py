@@ -121,6 +121,7 @@ class TrialSpec:
 
     @property
     def n_actions(self) -> int:
+        """Actions per trial: `FLIPS` of the target (dual-arm) or `DRAGS` (single-arm)."""
         return FLIPS[self.target] if self.kind == "dual-arm" else DRAGS
 
     @property
@@ -194,6 +195,9 @@ class _Logger:
 
     def state(self, b: int, view: View, true_vertices: np.ndarray, true_visible: np.ndarray,
               metrics: dict[str, float]) -> None:
+        """Log cloth `b` at the current step: its observation (distance from the camera, m), the simulated
+        mesh (`true_vertices` `[B, V, 3]` m, `true_visible` `[B, V]` bool), the reconstructed one when the
+        view's mesh is not the simulator's, and `metrics`."""
         ep, k, t = self.episodes[b], int(self.step[b]), float(self.time[b])
         ep.observation(k, t, view.camera_depth_m(b))
         ep.mesh(k, t, "simulated", true_vertices[b], self.faces, true_visible[b])
@@ -257,8 +261,8 @@ class Act:
 
 def act(spec: TrialSpec, sim: ClothSimulator, x: np.ndarray, choices: list, fling: actions.FlingRanges,
         drag: actions.PickPlaceRanges, robot=None, seeds: list[int] | None = None) -> Act:
-    """Carry out `choices` on cloths `x [B, V, 3]`: their programmes, through `robot` (an
-    `execution.RobotExecutor`, IK seeded per cloth by `seeds`) when given, then simulated."""
+    """Carry out `choices` on cloths `x [B, V, 3]` (m): their programmes, through `robot` (an
+    `execution.RobotExecutor`, IK seeded per cloth by `seeds` `[B]`) when given, then simulated."""
     traj = _programmes(spec, x, sim.template, choices, fling, drag)
     sim = action_simulator(sim)
     if robot is None:
@@ -274,7 +278,11 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     """Run one batch of trials of a tier; returns one result row per trial. Each trial draws from its
     own `trial_rng` (the source and the policy get one generator per cloth), so a row does not depend
     on the batch. `robot`: an `execution.RobotExecutor` that carries out the programmes (None:
-    free-floating grippers)."""
+    free-floating grippers).
+
+    Shapes: indices `[B]` trial indices of `tier`; masks `[A, S, S]` bool, the target's silhouettes
+    (`metrics.target_masks`).
+    """
     from trtm_bench.manip.execution import combine
     from trtm_bench.render.visibility import visibility
 
@@ -289,6 +297,8 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     robot_steps: list[list[dict[str, Any]]] = [[] for _ in indices]
 
     def score(step: int, view: View, logger: _Logger) -> None:
+        """Score every cloth still sound after action `step` (coverage; silhouette similarity for dual-arm;
+        the step's robot metrics) into its row and its episode."""
         cov = cloth_coverage(x, template)
         sim_t = silhouette_similarity(x, template, masks) if spec.kind == "dual-arm" else None
         vis = visibility(x, template)

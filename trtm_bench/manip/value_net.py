@@ -73,6 +73,7 @@ class FlingValueNet(nn.Module):
                                  nn.Conv2d(2 * c, len(config.widths_m), 1))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Predicted coverage after the fling, in (0, 1.2): `[B, 1, S, S]` -> `[B, n_widths, S, S]`."""
         size = images.shape[-2:]
         e1 = self.enc1(images)
         e2 = self.enc2(e1)
@@ -100,7 +101,8 @@ def turned_inputs(images: torch.Tensor, cfg: ValueNetConfig) -> torch.Tensor:
 
 
 def grasp_offsets(cfg: ValueNetConfig, pixel_m: float) -> np.ndarray:
-    """Table-plane xy offsets (m, from the image centre) of both grasps of every action.
+    """Table-plane xy offsets (m, from the image centre) of both grasps of every action; `pixel_m`: the
+    pixel side of the network's input image, m.
 
     Shapes: -> `[A, W, S, S, 2 grasps, 2 xy]`.
     """
@@ -121,7 +123,10 @@ def grasp_offsets(cfg: ValueNetConfig, pixel_m: float) -> np.ndarray:
 
 
 def valid_actions(mask: np.ndarray, offsets: np.ndarray, pixel_m: float) -> np.ndarray:
-    """Actions whose two grasps both land on the cloth: mask `[S, S]` bool -> `[A, W, S, S]` bool."""
+    """Actions whose two grasps both land on the cloth: mask `[S, S]` bool -> `[A, W, S, S]` bool.
+
+    `offsets`: `grasp_offsets` `[A, W, S, S, 2, 2]` m; `pixel_m`: the mask's pixel side, m.
+    """
     s = mask.shape[-1]
     col = np.floor(offsets[..., 0] / pixel_m + s / 2).astype(np.int64)
     row = np.floor(s / 2 - offsets[..., 1] / pixel_m).astype(np.int64)
@@ -156,6 +161,8 @@ class ValueNetPolicy:
                               for k in range(len(images))]).view(len(images), a, len(self.cfg.widths_m), s, s).numpy()
 
     def choose(self, view: View, rng: Streams) -> list[Choice]:
+        """One fling per cloth of `view`: the action of highest predicted value whose two grasps land on
+        the cloth (of all actions when none does); picks `[2, 2]` xy (m). `rng` is not drawn from."""
         images = network_input(view, self.cfg)
         pixel = view.registration.pixel * view.depth_u8.shape[-1] / self.cfg.input_px
         offsets = grasp_offsets(self.cfg, pixel)
@@ -181,7 +188,9 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: ValueNe
     """Random valid flings of crumpled cloths (tiers in turn) and the coverage after each.
 
     Returns images `[N, 1, S, S]` float32 (each turned by its fling angle, the network's input for
-    that action), angle `[N]`, width `[N]`, row `[N]`, col `[N]`, value `[N]`.
+    that action), angle `[N]` (index into the config's angles), width `[N]` (index into `widths_m`),
+    row, col `[N]` (the action's pixel in its turned input image), value `[N]` (coverage after the
+    fling, footprint / flat area).
     """
     sim = sim or ClothSimulator(template)
     source = GroundTruthSource(template)
@@ -233,6 +242,9 @@ def fit(data: dict[str, np.ndarray], cfg: ValueNetConfig = ValueNetConfig(), epo
         batch_size: int = 32, seed: int = 0, progress: bool = True) -> tuple[FlingValueNet, dict[str, float]]:
     """Regress the value of the taken action (MSE on coverage after); returns the model and its last losses.
 
+    `data`: `collect`'s arrays; losses in coverage^2 (`train_mse`, `val_mse`, and `baseline_val_mse`,
+    what predicting the held-out mean scores), with `samples`.
+
     A random 20 % of the samples (at least 1 when there are 5 or more) is held out for validation.
     """
     torch.manual_seed(seed)
@@ -247,6 +259,7 @@ def fit(data: dict[str, np.ndarray], cfg: ValueNetConfig = ValueNetConfig(), epo
     t = {k: torch.from_numpy(v) for k, v in data.items()}
 
     def loss_of(idx: np.ndarray) -> torch.Tensor:
+        """MSE of the predicted value of the samples `idx` `[K]` against their coverage after: a scalar."""
         i = torch.from_numpy(idx)
         pred = model(t["images"][i])[torch.arange(len(i)), t["width"][i], t["row"][i], t["col"][i]]
         return F.mse_loss(pred, t["value"][i])

@@ -70,7 +70,7 @@ def point_cloud(view: View, b: int, voxel_m: float) -> np.ndarray:
 
 
 def radius_edges(points: np.ndarray, radius: float) -> np.ndarray:
-    """Directed edges between points closer than `radius`: `[N, 3]` -> `[E, 2]` (sender, receiver)."""
+    """Directed edges between points closer than `radius` (m): `[N, 3]` m -> `[E, 2]` (sender, receiver)."""
     d = np.linalg.norm(points[:, None] - points[None], axis=-1)
     s, r = np.nonzero((d < radius) & (d > 0))
     return np.stack([s, r], 1)
@@ -80,7 +80,8 @@ def node_features(points: np.ndarray, pick: np.ndarray, place: np.ndarray, cfg: 
     """Per-point input for one or many actions: position relative to the pick, xy distance to it,
     whether the gripper holds it, and the drag vector.
 
-    Shapes: points `[N, 3]`, pick / place `[A, 2]` -> `[A, N, 7]`.
+    Shapes: points `[N, 3]` m, pick / place `[A, 2]` xy m -> `[A, N, 7]` (relative position, m; xy
+    distance, m; held, 0 or 1; drag vector, m).
     """
     rel = points[None, :, :] - np.concatenate([pick, np.zeros((len(pick), 1))], 1)[:, None, :]
     dist = np.linalg.norm(rel[..., :2], axis=-1, keepdims=True)
@@ -93,7 +94,8 @@ def node_features(points: np.ndarray, pick: np.ndarray, place: np.ndarray, cfg: 
 class ParticleDynamics(nn.Module):
     """Points + action -> each point's displacement over the pick-and-place (a message-passing GNN).
 
-    Shapes: features `[A, N, 7]`, edges `[E, 2]`, rel `[E, 4]` -> `[A, N, 3]` m.
+    Shapes: features `[A, N, 7]` (`node_features`), edges `[E, 2]` (sender, receiver), rel `[E, 4]`
+    (receiver minus sender and its length, in units of `radius_m`) -> `[A, N, 3]` m.
     """
 
     def __init__(self, cfg: VCDConfig = VCDConfig()) -> None:
@@ -109,6 +111,7 @@ class ParticleDynamics(nn.Module):
         self.out = nn.Sequential(nn.Linear(w, w), nn.ReLU(), nn.Linear(w, 3))
 
     def forward(self, features: torch.Tensor, edges: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:
+        """Each point's displacement over the action: `[A, N, 3]` m (shapes as the class docstring)."""
         a = features.shape[0]
         h = self.node_in(features)
         e = self.edge_in(rel).unsqueeze(0).expand(a, -1, -1)
@@ -129,7 +132,7 @@ def _graph(points: np.ndarray, cfg: VCDConfig) -> tuple[torch.Tensor, torch.Tens
 
 
 def covered_cells(points_xy: np.ndarray, cell: float) -> np.ndarray:
-    """Occupied cells of a grid per candidate: `[A, N, 2]` -> `[A]` counts."""
+    """Occupied cells of a grid of `cell` m per candidate: points_xy `[A, N, 2]` m -> `[A]` counts."""
     key = np.floor(points_xy / cell).astype(np.int64)
     key = key - key.reshape(-1, 2).min(0)
     span = key.reshape(-1, 2).max(0) + 1
@@ -182,7 +185,7 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: VCDConf
             sim: ClothSimulator | None = None, progress: bool = True) -> list[dict[str, np.ndarray]]:
     """Random pick-and-places on visible points of crumpled cloths, with every point's displacement:
     that of the nearest cloth vertex before the action. Returns one dict per sample
-    (points `[N, 3]`, pick `[2]`, place `[2]`, displacement `[N, 3]`)."""
+    (points `[N, 3]`, pick `[2]` xy, place `[2]` xy, displacement `[N, 3]`, all m)."""
     sim = sim or ClothSimulator(template)
     source = GroundTruthSource(template, noise=None)
     rng = np.random.default_rng([seed, 2])
@@ -218,7 +221,11 @@ def collect(template: ClothTemplate, n_samples: int, seed: int = 0, cfg: VCDConf
 
 def fit(samples: list[dict[str, np.ndarray]], cfg: VCDConfig = VCDConfig(), epochs: int = 40, lr: float = 1e-3,
         seed: int = 0, progress: bool = True) -> tuple[ParticleDynamics, dict[str, float]]:
-    """Train the dynamics on per-point displacements (MSE, m^2); 20 % of the samples held out."""
+    """Train the dynamics on per-point displacements (MSE, m^2); 20 % of the samples held out.
+
+    `samples`: `collect`'s; returns the model and its last losses (`train_mse`, `val_mse`, and
+    `zero_val_mse`, what predicting no motion scores, m^2), with `samples`.
+    """
     if not samples:
         raise ValueError("vcd fit: no training samples")
     torch.manual_seed(seed)
