@@ -266,15 +266,75 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def checkpoint_effect(checkpoint: Path, release: Path, sources: tuple[str, ...] = (
+        "T_blender", "T_real", "Sq_s", "Sq_l", "Rect", "Shirt"), test_rotations: int = 8,
+        batch_size: int = 8) -> list[dict[str, Any]]:
+    """One model's Table 1 errors on the release images through both input paths: evaluation's before
+    (the native image / 255, torch bilinear to the input side) and now (OpenCV to 720 px, then to the
+    input side, as the authors' loader). Per source and metric: both means over the same images and the
+    paired difference (now - before) with its bootstrap 95 % interval. Keypoint metrics need labels and
+    are left out; L_vtx needs meshes (the Blender samples only)."""
+    from trtm_bench.cloth.templates import get_template, square
+    from trtm_bench.data.release import NATIVE_SIZE, load_trtm_release
+    from trtm_bench.eval import evaluate as ev
+    from trtm_bench.eval.bootstrap import bootstrap_paired_difference
+    from trtm_bench.render.registration import template_unit_m
+
+    model, cfg, _ = ev.load_model(checkpoint)
+    side = cfg.image_size
+    rows = []
+    for name in sources:
+        src = ev.SOURCES[name]
+        ds = load_trtm_release(release, src.cloth, kind=src.kind, split="test", image_size=NATIVE_SIZE[src.kind],
+                               input_size=side)
+        unit = template_unit_m(get_template(src.cloth) if src.kind == "real" else square())
+
+        def batches(path: str):
+            for b in ev._release_batches(ds, src, "test", batch_size, None):
+                if path == "before":
+                    b.images = torch.from_numpy(np.stack([before_input_interpolate(d, side) for d in b.depth_u8]))[:, None]
+                yield b
+
+        records = {path: ev.evaluate_source(model, cfg, batches(path), unit, test_rotations, progress=False,
+                                            coordinate_mean=True, desc=f"{name} {path}")
+                   for path in ("before", "now")}
+        for metric in ("L_vtx_f", "L_vtx_p", "L_sil", "L_cham"):
+            a = np.array([r[metric] for r in records["before"]], dtype=float)
+            b = np.array([r[metric] for r in records["now"]], dtype=float)
+            ok = np.isfinite(a) & np.isfinite(b)
+            if not ok.any():
+                continue
+            iv = bootstrap_paired_difference(b[ok], a[ok])
+            rows.append({"source": name, "metric": metric, "n": int(ok.sum()), "before": float(a[ok].mean()),
+                         "now": float(b[ok].mean()), "difference": iv.mean, "ci_low": iv.ci_low,
+                         "ci_high": iv.ci_high})
+    return rows
+
+
+def checkpoint_markdown(rows: list[dict[str, Any]], checkpoint: Path) -> str:
+    lines = ["", f"Model `{checkpoint}` on both input paths (8 test rotations; difference = now - before, paired "
+             "bootstrap 95 % interval over the same images):", "",
+             "| source | metric | n | before | now | difference | interval |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['source']} | {r['metric']} | {r['n']} | {r['before']:.3f} | {r['now']:.3f} | "
+                     f"{r['difference']:+.3f} | [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}] |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--release", required=True, type=Path, help="the TRTM release root")
     parser.add_argument("--json", type=Path, help="also write the measurements here")
+    parser.add_argument("--checkpoint", type=Path, help="also score this model's Table 1 errors on the release "
+                        "images through both input paths")
     args = parser.parse_args(argv)
     depth_files, colour_files = _release_files(args.release)
     report = {"decoding": decoding(depth_files, colour_files), "network_input": network_inputs(depth_files),
               "markers": marker_detections(colour_files)}
     print(markdown(report))
+    if args.checkpoint:
+        report["checkpoint"] = {"path": str(args.checkpoint), "rows": checkpoint_effect(args.checkpoint, args.release)}
+        print(checkpoint_markdown(report["checkpoint"]["rows"], args.checkpoint))
     if args.json:
         from trtm_bench.io import atomic_write_json
 
