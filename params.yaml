@@ -88,6 +88,9 @@ manip:
   counts: {smoke: 1, cpu: 20, paper: 500}      # crumpled cloths per tier and target
   tiers: {smoke: [drag]}                       # the tiers crumpled, where not all three (smoke: every method and
                                                # target on one dragged cloth)
+  # the groups the querying lists pair, where not all 25 (smoke: the corners, edge midpoints and centre, 36 pairs
+  # instead of 300; the first levels of every target are among them)
+  querying_groups: {smoke: [0, 2, 4, 10, 12, 14, 20, 22, 24]}
   # the trials' cloth (crumpling and manipulation): still the model before the calibration, as are the querying
   # list and the baselines it is compared with; blender_fit / blender_fit run the trials on the calibrated cloth
   cloth_model: symmetric

@@ -19,8 +19,9 @@ def main() -> None:
     p = stage_params(args.params)
 
     def make(_: argparse.Namespace) -> None:
+        groups = (p.get("querying_groups") or {}).get(p["profile"])
         lists = make_querying(args.out, template=p["template"], tolerance=float(p["tolerance"]),
-                              fling=dict(p.get("fling") or {}))
+                              fling=dict(p.get("fling") or {}), groups=[int(g) for g in groups] if groups else None)
         for line in querying_lines(lists):
             print(line)
 

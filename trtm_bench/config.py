@@ -224,6 +224,7 @@ class Manip:
     test_rotations: int
     counts: EveryProfile[int]      # crumpled cloths per tier and target
     tiers: PerProfile[tuple[str, ...]]   # the tiers crumpled, where not all three
+    querying_groups: PerProfile[tuple[int, ...]]  # the groups the querying lists pair, where not all 25
     cloth_model: str | None
     tier_ranges: str | None
     rollout: Rollout
