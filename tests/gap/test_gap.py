@@ -348,6 +348,34 @@ def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
     assert result.fits[0].name == "depth_calibration" and 0.002 < result.fits[0].values[1] < 0.006
 
 
+def test_unpaired_simulated_set_follows_the_named_tier_ranges(tmp_path):
+    """`gap --tier-ranges`: the unpaired analysis crumples its simulated cloths with the named ranges (drag
+    lifts up to 0.30 m under blender_fit, 0.15 m under paper), and `--cloth-model` sets its baseline."""
+    from trtm_bench.cloth.params import cloth_model
+    from trtm_bench.cloth.tiers import tier_ranges
+    from trtm_bench.gap.forward import ModelSpec
+    from trtm_bench.gap.unpaired import DistributionSimulator, UnpairedAnalysis
+
+    lines = ["episode_id,depth,labels,split,tier"]
+    (tmp_path / "depth").mkdir()
+    for i in range(4):
+        np.save(tmp_path / "depth" / f"m{i}.npy", np.full((32, 32), 0.01, np.float32))
+        lines.append(f"m{i},depth/m{i}.npy,,,")
+    (tmp_path / "episodes.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "measured.json").write_text(json.dumps({
+        "format": "trtm-bench-measured", "version": 1, "kind": "unpaired",
+        "cloth": {"shape": "square", "side_m": 0.30, "resolution": 11}, "depth": {"quantity": "height_m"},
+        "tier": "drag"}))
+    measured = load_measured(tmp_path)
+    spec = ModelSpec()
+    paper = DistributionSimulator(measured, 2, 32, progress=False).heights(spec)
+    fitted = DistributionSimulator(measured, 2, 32, progress=False, ranges=tier_ranges("blender_fit")).heights(spec)
+    assert paper.shape == fitted.shape and not np.allclose(np.nan_to_num(paper), np.nan_to_num(fitted))
+    analysis = UnpairedAnalysis(measured, ModelSpec(params=cloth_model("blender_fit")), n_sim=2, image_px=32,
+                                progress=False, ranges=tier_ranges("blender_fit"))
+    assert analysis.base.params.rest_scale == pytest.approx(0.957) and analysis.sim.ranges == tier_ranges("blender_fit")
+
+
 @pytest.mark.slow
 def test_sweep_confusion_matrix_and_false_positive_rate():
     """More seeds and magnitudes: every cause three times, two-effect and null cases (the benchmark)."""

@@ -16,7 +16,8 @@ def cmd_gap(args: argparse.Namespace) -> int:
 
     data = run_gap(args.measured, args.out, causes=[c for c in args.causes.split(",") if c] if args.causes else None,
                    seed=args.seed, alpha=args.alpha, grid_n=args.grid_n, n_sim=args.n_sim, image_px=args.image_px,
-                   device=args.device, max_causes=args.max_causes, strain_bound=args.strain_bound)
+                   device=args.device, max_causes=args.max_causes, strain_bound=args.strain_bound,
+                   cloth_model=args.cloth_model, tier_ranges=args.tier_ranges)
     named = ", ".join(data["named_causes"]) or "none"
     verdict = {True: "; the model still does not fit the measurements down to their noise (unexplained)",
                False: "; the model fits the measurements down to their noise"}.get(data.get("unexplained"), "")
@@ -52,6 +53,12 @@ def register(sub: Any) -> None:
                    help="largest structural edge strain of a sound simulated cloth, paired (default: 0.25, the "
                         "tiers' health bound); a simulation beyond it has failed and no fit rests on it")
     p.add_argument("--device", default="cpu", help="simulator device (default: cpu)")
+    p.add_argument("--cloth-model", default=None, metavar="NAME",
+                   help="named cloth model of the un-extended model (cloth/params.py CLOTH_MODELS; default: the "
+                        "ClothParams defaults, symmetric)")
+    p.add_argument("--tier-ranges", default=None, metavar="NAME",
+                   help="named tier ranges that crumple an unpaired analysis' simulated set (cloth/tiers.py "
+                        "TIER_RANGES; default: paper)")
     p.set_defaults(func=cmd_gap)
 
 

@@ -14,7 +14,8 @@ from typing import Any
 
 def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | None = None, seed: int = 0,
             alpha: float = 0.05, grid_n: int = 7, n_sim: int = 24, image_px: int = 180, device: str = "cpu",
-            max_causes: int = 3, progress: bool = True, strain_bound: float | None = None) -> dict[str, Any]:
+            max_causes: int = 3, progress: bool = True, strain_bound: float | None = None,
+            cloth_model: str | None = None, tier_ranges: str | None = None) -> dict[str, Any]:
     """Analyse a measured folder (paired or unpaired), write the extension and the report; returns gap.json.
 
     Args:
@@ -32,11 +33,21 @@ def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | No
         strain_bound: the largest structural edge strain a sound simulated cloth may show, a fraction (paired;
             default `gap.forward.STRAIN_BOUND`, the tiers' health bound); beyond it an episode's simulation has
             failed.
+        cloth_model: the named cloth model (`cloth.params.CLOTH_MODELS`) the un-extended model simulates, and
+            the causes' baseline values (None: the `ClothParams` defaults, `symmetric`).
+        tier_ranges: the named tier ranges (`cloth.tiers.TIER_RANGES`) that crumple the simulated set of an
+            unpaired analysis (None: `paper`); a paired analysis replays the measured actions.
     """
     from trtm_bench.gap.forward import STRAIN_BOUND
     from trtm_bench.gap.extend import write_extension
     from trtm_bench.gap.measured import load_measured
 
+    from trtm_bench.cloth.params import cloth_model as named_cloth_model
+    from trtm_bench.cloth.tiers import tier_ranges as named_tier_ranges
+    from trtm_bench.gap.forward import ModelSpec
+
+    base = ModelSpec(params=named_cloth_model(cloth_model)) if cloth_model else None
+    ranges = named_tier_ranges(tier_ranges) if tier_ranges else None
     measured = load_measured(measured_dir)
     out = Path(out)
     source = str(measured_dir)
@@ -44,7 +55,7 @@ def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | No
         from trtm_bench.gap.fit import PairedAnalysis
         from trtm_bench.gap.report import write_paired_report
 
-        analysis = PairedAnalysis(measured, grid_n=grid_n, alpha=alpha, seed=seed, causes=causes, device=device,
+        analysis = PairedAnalysis(measured, base, grid_n=grid_n, alpha=alpha, seed=seed, causes=causes, device=device,
                                   max_causes=max_causes, progress=progress,
                                   strain_bound=STRAIN_BOUND if strain_bound is None else strain_bound)
         result = analysis.run()
@@ -53,8 +64,8 @@ def run_gap(measured_dir: str | Path, out: str | Path, *, causes: list[str] | No
     from trtm_bench.gap.report import write_unpaired_report
     from trtm_bench.gap.unpaired import UnpairedAnalysis
 
-    analysis = UnpairedAnalysis(measured, n_sim=n_sim, grid_n=min(grid_n, 5), image_px=image_px, alpha=alpha,
-                                seed=seed, causes=causes, device=device, progress=progress)
+    analysis = UnpairedAnalysis(measured, base, n_sim=n_sim, grid_n=min(grid_n, 5), image_px=image_px, alpha=alpha,
+                                seed=seed, causes=causes, device=device, progress=progress, ranges=ranges)
     result = analysis.run()
     paths = write_extension(out, result.extended, result.named)
     return write_unpaired_report(out, result, source, analysis.meas, analysis.sim.observed(result.base), paths)

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from trtm_bench.cloth.simulator import ClothSimulator
-from trtm_bench.cloth.tiers import simulate_tier
+from trtm_bench.cloth.tiers import TierRanges, simulate_tier
 from trtm_bench.data.shards import DataError
 from trtm_bench.errors import InputError
 from trtm_bench.gap.causes import Cause, make_causes
@@ -102,8 +102,9 @@ class DistributionSimulator:
     """Simulates and renders a tier distribution under a model, caching by physics."""
 
     def __init__(self, measured: MeasuredSet, n_sim: int, image_px: int, seed: int = 0, device: str = "cpu",
-                 progress: bool = True) -> None:
+                 progress: bool = True, ranges: TierRanges | None = None) -> None:
         self.template = measured.template
+        self.ranges = ranges  # the tiers' action ranges (None: the paper's, `cloth.tiers.TIER_RANGES`)
         self.tier = measured.tier or "mix"
         tiers = ("drag", "fold", "drop") if self.tier == "mix" else (self.tier,)
         per = [n_sim // len(tiers) + (1 if k < n_sim % len(tiers) else 0) for k in range(len(tiers))]
@@ -122,12 +123,12 @@ class DistributionSimulator:
             parts = []
             for tier, seeds in self.plan:
                 try:
-                    parts.append(simulate_tier(sim, tier, seeds).vertices)
+                    parts.append(simulate_tier(sim, tier, seeds, ranges=self.ranges).vertices)
                 except RuntimeError:
                     # a model far from the baseline can break some draws (crossings); keep the sound ones
                     for s in seeds:
                         try:
-                            parts.append(simulate_tier(sim, tier, [s]).vertices)
+                            parts.append(simulate_tier(sim, tier, [s], ranges=self.ranges).vertices)
                         except RuntimeError as exc:
                             log.warning("%s: dropped from the simulated set (%s)", s, exc)
             if not parts:
@@ -172,7 +173,8 @@ class UnpairedAnalysis:
 
     def __init__(self, measured: MeasuredSet, base: ModelSpec | None = None, *, n_sim: int = 24, grid_n: int = 5,
                  image_px: int = 180, alpha: float = 0.05, seed: int = 0, n_boot: int = 2000,
-                 causes: list[str] | None = None, device: str = "cpu", progress: bool = True) -> None:
+                 causes: list[str] | None = None, device: str = "cpu", progress: bool = True,
+                 ranges: TierRanges | None = None) -> None:
         if measured.kind != "unpaired":
             raise ValueError(f"{measured.root}: UnpairedAnalysis needs an unpaired set, got {measured.kind!r}")
         self.measured = measured
@@ -188,7 +190,7 @@ class UnpairedAnalysis:
         self.rng = np.random.default_rng(seed)
         self.progress = progress
         self.meas = measured_heights(measured, image_px)
-        self.sim = DistributionSimulator(measured, n_sim, image_px, seed, device, progress)
+        self.sim = DistributionSimulator(measured, n_sim, image_px, seed, device, progress, ranges)
         self.meas_stats = bank(self.meas, self.sim.pixel)
         n = len(self.meas)
         if n < 4:
