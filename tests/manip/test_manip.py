@@ -717,3 +717,20 @@ def test_trial_functions_refuse_bad_names_and_variants_before_any_trial(tmp_path
     with pytest.raises(InputError, match="trial baseline: expected one of .*'flingbot'"):
         train_baseline("flingbot", tmp_path / "b.pt")
     assert not out.exists() and not (tmp_path / "b.pt").exists()
+
+
+def test_metrics_measure_a_smaller_cloth_against_its_own_flat_shape():
+    """A cloth smaller at rest (`ClothParams.rest_scale`) lying flat covers all of its own flat area and matches its
+    own folds; measured against the full-size template it could never pass rest_scale^2 (the trials' bug before)."""
+    from trtm_bench.cloth.templates import at_scale, square
+    from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_vertices
+
+    t = square()
+    small = at_scale(t, 0.957)
+    assert at_scale(t, 1.0) is t and small.rows == t.rows and small.size_x == pytest.approx(0.957 * t.size_x)
+    flat = small.vertices_rest
+    assert cloth_coverage(flat, small) == pytest.approx(1.0, abs=0.02)
+    assert cloth_coverage(flat, t) == pytest.approx(0.957 ** 2, abs=0.02)
+    folded = target_vertices(small, "triangle")
+    assert silhouette_similarity(folded, small, "triangle") > 0.97
+    assert silhouette_similarity(folded, t, "triangle") < 0.93

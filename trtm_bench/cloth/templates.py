@@ -8,6 +8,7 @@ Keeping the grid structure lets the simulator solve springs by slicing instead o
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -188,6 +189,15 @@ class ClothTemplate:
     def corners(self) -> np.ndarray:
         """The 4 corner vertex indices of the top layer (bl, br, tl, tr): `[4]` int64."""
         return self.keypoints[[0, 2, 6, 8]]
+
+
+def at_scale(template: ClothTemplate, scale: float) -> ClothTemplate:
+    """The template's grid at `scale` of its size: the flat shape of a cloth whose rest size is `scale` of the
+    template's (`ClothParams.rest_scale`), what the manipulation metrics measure that cloth against (its own
+    flat area and folds of its own size); `template` itself at 1."""
+    if scale == 1.0:
+        return template
+    return dataclasses.replace(template, size_x=template.size_x * scale, size_y=template.size_y * scale)
 
 
 def square(side: float = 0.30, resolution: int = 21, name: str = "template_square") -> ClothTemplate:

@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from trtm_bench.cloth.templates import ClothTemplate
+from trtm_bench.cloth.templates import ClothTemplate, at_scale
 from trtm_bench.manip import groups as G
 from trtm_bench.manip.metrics import cloth_coverage, silhouette_similarity, target_masks
 from trtm_bench.manip.observe import Streams, View, per_cloth
@@ -162,12 +162,15 @@ class RolloutQueryingPolicy:
         self.sim = action_simulator(sim)
         self.candidates, self.executor = int(candidates), executor
         self.ik_seeds: list[int] | None = None
-        self.masks = None if target == "flat" else target_masks(template, target)
+        # outcomes are scored against the simulated cloth's own flat shape (its `rest_scale`), as the trials are
+        self.measured_as = at_scale(template, self.sim.params.rest_scale)
+        self.masks = None if target == "flat" else target_masks(self.measured_as, target)
 
     def _score(self, vertices: np.ndarray) -> np.ndarray:
+        """Coverage (flat) or silhouette similarity to the target (triangle, rectangle) of `[B, V, 3]` m -> `[B]`."""
         if self.masks is None:
-            return cloth_coverage(vertices, self.template)
-        return silhouette_similarity(vertices, self.template, self.masks)
+            return cloth_coverage(vertices, self.measured_as)
+        return silhouette_similarity(vertices, self.measured_as, self.masks)
 
     def _first_pairs(self, levels: int, taken: set):
         """The pairs of the first `levels` levels of the list, each once, leaving out those in `taken`."""

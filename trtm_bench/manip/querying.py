@@ -33,7 +33,7 @@ import numpy as np
 
 from trtm_bench.cloth import actions
 from trtm_bench.cloth.simulator import ClothSimulator
-from trtm_bench.cloth.templates import ClothTemplate
+from trtm_bench.cloth.templates import ClothTemplate, at_scale
 from trtm_bench.cloth.trajectory import GripperTrajectory
 from trtm_bench.errors import InputError
 from trtm_bench.io import atomic_write_json
@@ -204,6 +204,7 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
     chosen = list(range(len(members))) if group_subset is None else sorted({int(g) for g in group_subset})
     pairs = np.array(list(combinations(chosen, 2)), dtype=np.int64)
     end, sound = simulate_pairs(sim, pairs, members, ranges, robot)
+    measured_as = at_scale(template, sim.params.rest_scale)  # the cloth's own flat shape (coverage, targets)
     out: dict[str, Any] = {
         "format": FORMAT, "version": VERSION,
         "template": {"name": template.name, "rows": template.rows, "cols": template.cols,
@@ -212,7 +213,7 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
                    "min_visible": G.MIN_VISIBLE, "subset": chosen},
         "fling": asdict(ranges), "pick_order": pick_order_name(robot), "tolerance": tolerance,
         "pairs": pairs.tolist(), "sound": sound.tolist(),
-        "coverage": [round(float(c), 5) for c in cloth_coverage(end, template)],
+        "coverage": [round(float(c), 5) for c in cloth_coverage(end, measured_as)],
         "targets": {},
     }
     symmetries = group_symmetries(template)
@@ -222,7 +223,7 @@ def build_querying(template: ClothTemplate, sim: ClothSimulator | None = None,
         return [None if not np.isfinite(v) else round(float(v), 5) for v in values]
 
     for target in targets:
-        raw = np.where(sound, silhouette_similarity(end, template, target), np.nan)
+        raw = np.where(sound, silhouette_similarity(end, measured_as, target), np.nan)
         scores = symmetrise(pairs, raw, symmetries)
         out["targets"][target] = {"scores": listed(scores), "raw_scores": listed(raw),
                                   "levels": band_levels(pairs, scores, tolerance)}

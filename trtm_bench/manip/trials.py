@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from trtm_bench.cloth import actions
 from trtm_bench.cloth.simulator import ClothSimulator
-from trtm_bench.cloth.templates import ClothTemplate, get_template
+from trtm_bench.cloth.templates import ClothTemplate, at_scale, get_template
 from trtm_bench.cloth.params import cloth_model
 from trtm_bench.cloth.tiers import TIERS, simulate_tier, tier_ranges
 from trtm_bench.cloth.trajectory import GripperTrajectory
@@ -287,6 +287,7 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     from trtm_bench.render.visibility import visibility
 
     template = sim.template
+    measured_as = at_scale(template, sim.params.rest_scale)  # the cloth's own flat shape (coverage, targets)
     seeds = [TRIAL_SEED_BASE + spec.seed + i for i in indices]
     rngs = [trial_rng(s, tier) for s in seeds]
     crumpled = simulate_tier(sim, tier, seeds, ranges=tier_ranges(spec.tier_ranges))
@@ -299,8 +300,8 @@ def run_batch(spec: TrialSpec, sim: ClothSimulator, source: Callable[[np.ndarray
     def score(step: int, view: View, logger: _Logger) -> None:
         """Score every cloth still sound after action `step` (coverage; silhouette similarity for dual-arm;
         the step's robot metrics) into its row and its episode."""
-        cov = cloth_coverage(x, template)
-        sim_t = silhouette_similarity(x, template, masks) if spec.kind == "dual-arm" else None
+        cov = cloth_coverage(x, measured_as)
+        sim_t = silhouette_similarity(x, measured_as, masks) if spec.kind == "dual-arm" else None
         vis = visibility(x, template)
         for b in range(len(indices)):
             if not alive[b]:
@@ -474,7 +475,7 @@ def run_trials(spec: TrialSpec, out: str | Path, source, policy, *, sim: ClothSi
     sim = sim or ClothSimulator(template, cloth_model(spec.cloth_model))
     fling = fling or MANIP_FLING
     drag = drag or MANIP_DRAG
-    masks = target_masks(template, spec.target)
+    masks = target_masks(at_scale(template, sim.params.rest_scale), spec.target)
     todo = [(tier, i) for tier in spec.tiers for i in range(spec.count) if not _result_path(out, tier, i).exists()]
     bar = tqdm(total=len(todo), desc=f"trials {spec.kind} {spec.policy} {spec.target}", unit="trial",
                disable=not progress)
