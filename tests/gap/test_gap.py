@@ -316,6 +316,21 @@ def test_command_writes_report_json_figures_and_extension(tmp_path, world):
     assert ClothParams.load(tmp_path / "out" / "cloth_params.yaml") == ClothParams()
 
 
+def _unpaired_folder(folder: Path, heights: np.ndarray, tier: str) -> Path:
+    """An unpaired measured folder of height images `[N, H, W]` m (NaN off the cloth) of the 11 x 11 0.3 m square."""
+    (folder / "depth").mkdir(exist_ok=True)
+    lines = ["episode_id,depth,labels,split,tier"]
+    for i, img in enumerate(heights):
+        np.save(folder / "depth" / f"m{i}.npy", np.asarray(img, np.float32))
+        lines.append(f"m{i},depth/m{i}.npy,,,")
+    (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
+    (folder / "measured.json").write_text(json.dumps({
+        "format": "trtm-bench-measured", "version": 1, "kind": "unpaired",
+        "cloth": {"shape": "square", "side_m": 0.30, "resolution": 11}, "depth": {"quantity": "height_m"},
+        "tier": tier}))
+    return folder
+
+
 def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
     """Measured images: the drop cloths the analysis simulates itself (seed 0's plan: seeds 0-7),
     rendered and raised by a hidden 4 mm offset, so the offset is the only difference. (At other
@@ -331,16 +346,7 @@ def test_unpaired_analysis_runs_on_a_measured_folder(tmp_path):
     t = square(0.30, 11, "square_0.3m_11")
     verts = simulate_tier(ClothSimulator(t), "drop", list(range(8))).vertices
     h = render_heights(verts, t.faces, register(verts, t, 64))
-    lines = ["episode_id,depth,labels,split,tier"]
-    for i, img in enumerate(h):
-        (tmp_path / "depth").mkdir(exist_ok=True)
-        np.save(tmp_path / "depth" / f"m{i}.npy", np.where(np.isfinite(img), img + 0.004, np.nan).astype(np.float32))
-        lines.append(f"m{i},depth/m{i}.npy,,,")
-    (tmp_path / "episodes.csv").write_text("\n".join(lines) + "\n")
-    (tmp_path / "measured.json").write_text(json.dumps({
-        "format": "trtm-bench-measured", "version": 1, "kind": "unpaired",
-        "cloth": {"shape": "square", "side_m": 0.30, "resolution": 11}, "depth": {"quantity": "height_m"},
-        "tier": "drop"}))
+    _unpaired_folder(tmp_path, np.where(np.isfinite(h), h + 0.004, np.nan), "drop")
     result = analyse_unpaired(load_measured(tmp_path), n_sim=8, image_px=64, causes=["depth_calibration"],
                               progress=False, n_boot=500)
     mean = next(c for c in result.comparisons if c.statistic == "height_mean_m")
@@ -356,17 +362,7 @@ def test_unpaired_simulated_set_follows_the_named_tier_ranges(tmp_path):
     from trtm_bench.gap.forward import ModelSpec
     from trtm_bench.gap.unpaired import DistributionSimulator, UnpairedAnalysis
 
-    lines = ["episode_id,depth,labels,split,tier"]
-    (tmp_path / "depth").mkdir()
-    for i in range(4):
-        np.save(tmp_path / "depth" / f"m{i}.npy", np.full((32, 32), 0.01, np.float32))
-        lines.append(f"m{i},depth/m{i}.npy,,,")
-    (tmp_path / "episodes.csv").write_text("\n".join(lines) + "\n")
-    (tmp_path / "measured.json").write_text(json.dumps({
-        "format": "trtm-bench-measured", "version": 1, "kind": "unpaired",
-        "cloth": {"shape": "square", "side_m": 0.30, "resolution": 11}, "depth": {"quantity": "height_m"},
-        "tier": "drag"}))
-    measured = load_measured(tmp_path)
+    measured = load_measured(_unpaired_folder(tmp_path, np.full((4, 32, 32), 0.01), "drag"))
     spec = ModelSpec()
     paper = DistributionSimulator(measured, 2, 32, progress=False).heights(spec)
     fitted = DistributionSimulator(measured, 2, 32, progress=False, ranges=tier_ranges("blender_fit")).heights(spec)
