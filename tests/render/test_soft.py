@@ -50,3 +50,27 @@ def test_soft_silhouette_is_differentiable_and_tends_to_hard():
     assert xf.grad is not None and xf.grad.abs().sum() > 0
     covered = hard[0] > 0.5
     assert torch.allclose(soft_h[0][covered], hard_h[0][covered], atol=2e-3)
+
+
+def test_silhouette_only_rasterisation_gives_the_same_silhouette_and_gradient():
+    """`heights=False` skips the heights the silhouette does not depend on: the same silhouette, bit for bit,
+    and the same gradient of a silhouette loss."""
+    import torch
+
+    from trtm_bench.cloth.templates import square
+    from trtm_bench.render.soft import rasterize
+
+    t = square(0.30, 11, "square_0.3m_11")
+    faces = torch.as_tensor(t.faces)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.as_tensor(t.vertices_rest)[None].repeat(2, 1, 1) + 0.01 * torch.randn(2, t.n_vertices, 3, generator=gen,
+                                                                                      dtype=torch.float64)
+    grads, sils = [], []
+    for heights in (True, False):
+        v = x.clone().requires_grad_(True)
+        h, sil = rasterize(v, faces, 0.3 / 20, 32, 1.0, sigma=1.0, heights=heights, max_elements=2 ** 14)
+        assert (h is None) == (not heights)
+        ((sil - 0.5) ** 2).sum().backward()
+        grads.append(v.grad)
+        sils.append(sil.detach())
+    assert torch.equal(sils[0], sils[1]) and torch.equal(grads[0], grads[1])

@@ -49,7 +49,7 @@ def silhouette_loss(pred: torch.Tensor, target_silhouette: torch.Tensor, faces: 
     Shapes: pred `[B, V, 3]`, target_silhouette `[B, H, H]` in [0, 1], faces `[F, 3]` -> scalar.
     """
     image_px = int(target_silhouette.shape[-1])
-    _, sil = rasterize(pred * scale, faces, pixel, image_px, camera_height, sigma=sigma)
+    _, sil = rasterize(pred * scale, faces, pixel, image_px, camera_height, sigma=sigma, heights=False)
     tgt = target_silhouette.to(sil.dtype)
     err = ((sil - tgt) ** 2).sum(dim=(1, 2))
     return (err / (tgt ** 2).sum(dim=(1, 2)).clamp_min(1.0)).mean()

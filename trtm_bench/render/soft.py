@@ -47,7 +47,7 @@ def _pixel_centres(image_px: int, device, dtype):
 
 def rasterize(vertices_f: torch.Tensor, faces: torch.Tensor, pixel: float, image_px: int,
               camera_height: float = math.inf, sigma: float | None = None, gamma: float = 1e-3,
-              max_elements: int = 2 ** 24):
+              max_elements: int = 2 ** 24, heights: bool = True):
     """Heights (m) and silhouettes of meshes seen from the top.
 
     Hard (`sigma=None`): a z-buffer, heights -inf off the cloth and a {0, 1} silhouette; equal to the
@@ -55,7 +55,8 @@ def rasterize(vertices_f: torch.Tensor, faces: torch.Tensor, pixel: float, image
     covers a pixel with probability sigmoid(d / sigma), d the signed distance (px) to its nearest
     edge (positive inside); silhouette = 1 - prod(1 - p), and height = the coverage- and
     nearness-weighted mean (softmax of log p + key / gamma) times the silhouette, so it fades to 0
-    off the cloth. Differentiable.
+    off the cloth. Differentiable. `heights=False` (soft only) skips the heights, which the silhouette does
+    not depend on, and returns None for them (the silhouette losses' case: the same silhouette, less work).
 
     Shapes: vertices_f `[B, V, 3]`, faces `[F, 3]` -> heights `[B, H, W]`, silhouette `[B, H, W]`.
     """
@@ -67,7 +68,9 @@ def rasterize(vertices_f: torch.Tensor, faces: torch.Tensor, pixel: float, image
     keys = key[:, faces]  # [B, F, 3]
     centres = _pixel_centres(image_px, vertices_f.device, vertices_f.dtype)
     chunk = max(1, max_elements // max(1, B * F))
-    heights, sils = [], []
+    if sigma is None and not heights:
+        raise ValueError("rasterize: heights=False is for the soft silhouette (give sigma)")
+    key_chunks, sils = [], []
     for p0 in range(0, centres.shape[0], chunk):
         p = centres[p0:p0 + chunk]  # [P, 2]
         pu, pv = p[:, 0].view(1, 1, -1), p[:, 1].view(1, 1, -1)
@@ -80,29 +83,33 @@ def rasterize(vertices_f: torch.Tensor, faces: torch.Tensor, pixel: float, image
         c0, l0 = edge(b, c)  # opposite vertex a
         c1, l1 = edge(c, a)
         c2, l2 = edge(a, b)
-        denom = (area.abs().unsqueeze(-1)).clamp_min(1e-12)
-        w0, w1, w2 = c0 / denom, c1 / denom, c2 / denom  # barycentrics [B, F, P]
-        kz = w0 * keys[..., 0:1] + w1 * keys[..., 1:2] + w2 * keys[..., 2:3]
-        if sigma is None:
-            inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9) & (area.abs().unsqueeze(-1) > 1e-12)
-            best = torch.where(inside, kz, torch.full_like(kz, -math.inf)).amax(dim=1)
-            heights.append(best)
-            sils.append(inside.any(dim=1).to(vertices_f.dtype))
-        else:
+        if sigma is not None:
             dist = torch.minimum(torch.minimum(c0 / l0, c1 / l1), c2 / l2)  # px, >0 inside
             prob = torch.sigmoid(dist / sigma)
+            sils.append(1.0 - torch.exp(torch.log1p(-prob.clamp(max=1 - 1e-6)).sum(dim=1)))
+            if not heights:
+                continue
+        denom = (area.abs().unsqueeze(-1)).clamp_min(1e-12)
+        w0, w1, w2 = c0 / denom, c1 / denom, c2 / denom  # barycentrics [B, F, P]
+        if sigma is None:
+            kz = w0 * keys[..., 0:1] + w1 * keys[..., 1:2] + w2 * keys[..., 2:3]
+            inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9) & (area.abs().unsqueeze(-1) > 1e-12)
+            best = torch.where(inside, kz, torch.full_like(kz, -math.inf)).amax(dim=1)
+            key_chunks.append(best)
+            sils.append(inside.any(dim=1).to(vertices_f.dtype))
+        else:
             # Outside a triangle its plane extrapolates without bound: take the key at the
             # nearest point of the triangle instead (clamped barycentrics).
             wc = torch.stack([w0, w1, w2], dim=-1).clamp_min(0.0)
             wc = wc / wc.sum(-1, keepdim=True).clamp_min(1e-12)
             kz = (wc * keys.unsqueeze(2)).sum(-1)
-            sil = 1.0 - torch.exp(torch.log1p(-prob.clamp(max=1 - 1e-6)).sum(dim=1))
             logits = torch.log(prob.clamp_min(1e-12)) + kz / gamma
             weight = torch.softmax(logits, dim=1)
-            heights.append((weight * kz).sum(dim=1))
-            sils.append(sil)
-    key_map = torch.cat(heights, dim=-1).view(B, image_px, image_px)
+            key_chunks.append((weight * kz).sum(dim=1))
     sil = torch.cat(sils, dim=-1).view(B, image_px, image_px)
+    if not heights:
+        return None, sil
+    key_map = torch.cat(key_chunks, dim=-1).view(B, image_px, image_px)
     if sigma is None:
         covered = torch.isfinite(key_map)
         if math.isinf(camera_height):
