@@ -74,9 +74,8 @@ def compare(before: dict[str, Any], after: dict[str, Any], *, n_resamples: int =
                 ids = [i for i in vb if i in va]
                 if not ids:
                     continue
-                iv = bootstrap_paired_difference(np.array([vb[i] for i in ids]), np.array([va[i] for i in ids]),
-                                                 n_resamples=n_resamples, seed=seed)
                 xa, xb = np.array([va[i] for i in ids]), np.array([vb[i] for i in ids])
+                iv = bootstrap_paired_difference(xb, xa, n_resamples=n_resamples, seed=seed)
             else:
                 xa, xb = np.array(list(va.values())), np.array(list(vb.values()))
                 iv = bootstrap_difference(xb, xa, n_resamples=n_resamples, seed=seed)
