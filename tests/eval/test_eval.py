@@ -80,7 +80,17 @@ def test_chamfer_of_known_point_sets():
     mask = np.array([[True, True, True, False]])     # the last point is padding
     # squared distances 0, 25e-6, 0 -> mean 25e-6 / 3 -> root in mm
     assert float(M.chamfer_mm(points, pred, mask)[0]) == pytest.approx(math.sqrt(25.0 / 3.0))
-    assert float(M.chamfer_mm(points[:, :3], pred, chunk=2)[0]) == pytest.approx(math.sqrt(25.0 / 3.0))
+    assert float(M.chamfer_mm(points[:, :3], pred)[0]) == pytest.approx(math.sqrt(25.0 / 3.0))
+    assert math.isnan(float(M.chamfer_mm(points, pred, np.zeros((1, 4), dtype=bool))[0]))
+
+
+def test_chamfer_equals_the_dense_distance_matrix():
+    rng = np.random.default_rng(3)
+    points, pred = rng.normal(size=(3, 500, 3)), rng.normal(size=(3, 40, 3))
+    mask = rng.random((3, 500)) < 0.7
+    d2 = ((points[:, :, None] - pred[:, None]) ** 2).sum(-1).min(-1)
+    dense = 1000.0 * np.sqrt((d2 * mask).sum(-1) / mask.sum(-1))
+    np.testing.assert_allclose(M.chamfer_mm(points, pred, mask).numpy(), dense, rtol=1e-12)
 
 
 def test_corner_swapped_keypoints_score_zero_with_symmetry():
