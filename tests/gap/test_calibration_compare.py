@@ -284,9 +284,11 @@ def test_calibrate_compare_writes_report(tmp_path):
 
     _write_folder(tmp_path / "target", {f"t{k}": x for k, x in enumerate(_crumples(8, 0, 0.004))})
     _tiny_tier(tmp_path / "before" / "drop", _crumples(6, 1, 0.03))
+    _tiny_tier(tmp_path / "before" / "drag", _crumples(6, 4, 0.004), tier="drag")
     _tiny_tier(tmp_path / "after", _crumples(6, 2, 0.004))
     vertices, template, tiers = read_simulated(tmp_path / "before")
-    assert vertices.shape == (6, 441, 3) and template.name == "template_square" and tiers == ["drop"] * 6
+    assert vertices.shape == (12, 441, 3) and template.name == "template_square"
+    assert sorted(tiers) == ["drag"] * 6 + ["drop"] * 6
     out = tmp_path / "report"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
@@ -298,9 +300,15 @@ def test_calibrate_compare_writes_report(tmp_path):
     data = json.loads((out / "calibration.json").read_text())
     assert set(data["sets"]) == {"before", "after"}
     assert set(data["sets"]["before"]["halves"]) == {"fit", "held"}
-    assert len(data["values"]["before"]["coverage"]) == 6
+    assert len(data["values"]["before"]["coverage"]) == 12
+    # two tiers: their proportions fitted on the fit half, tested on the held-out one; one tier: none
+    mix = data["sets"]["before"]["tier_mix"]
+    assert abs(sum(mix["weights"].values()) - 1) < 1e-9 and len(mix["indices"]) >= 6
+    assert set(mix["held"]) == {"n_target", "statistics", "energy", "energy_shape"}
+    assert "tier_mix" not in data["sets"]["after"]
     md = (out / "calibration.md").read_text()
-    assert "## before (6 cloths)" in md and "## after (6 cloths)" in md
+    assert "## before (12 cloths)" in md and "## after (6 cloths)" in md
+    assert "## Tier mix fitted on the fit half" in md and "| before | drag " in md
     assert all(f"| {name} |" in md for name in STATISTICS)
     assert (out / "calibration_hist.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob(".*.tmp"))
@@ -324,3 +332,34 @@ def test_the_gap_analysis_refuses_a_meshes_folder_by_name(tmp_path):
                                                         "cloth": "template_square", "units": "m"}))
     with pytest.raises(DataError, match="kind.*calibrate compare"):
         load_measured(tmp_path)
+
+
+def test_mix_subsample_and_grid():
+    from trtm_bench.gap.calibration import mix_grid, mix_subsample
+
+    tiers = ["drag"] * 10 + ["fold"] * 4 + ["drop"] * 10
+    idx = mix_subsample(tiers, {"drag": 0.5, "fold": 0.0, "drop": 0.5})
+    assert idx.tolist() == list(range(10)) + list(range(14, 24))
+    # the scarce tier bounds the subsample: 4 fold cloths at 0.2 -> 20 in all
+    idx = mix_subsample(tiers, {"drag": 0.4, "fold": 0.2, "drop": 0.4})
+    assert [tiers[i] for i in idx].count("fold") == 4 and len(idx) == 20
+    assert mix_subsample(["drag"] * 3, {"drag": 0.5, "drop": 0.5}).size == 0
+    grid = mix_grid(["drag", "fold", "drop"], 0.1)
+    assert len(grid) == 66 and all(abs(sum(w.values()) - 1) < 1e-9 for w in grid)
+    with pytest.raises(ValueError, match="step"):
+        mix_grid(["drag", "drop"], 0.3)
+
+
+def test_tier_mix_recovers_the_targets_proportions():
+    from trtm_bench.gap.calibration import SHAPE_STATISTICS, cloth_statistics, fit_tier_mix, statistic_matrix
+
+    low, high = _crumples(40, 5, 0.003), _crumples(40, 6, 0.03)
+    target = np.concatenate([low[:32], high[:8]])          # 0.8 low, 0.2 high
+    stats = statistic_matrix(cloth_statistics(np.concatenate([low[20:], high[20:]]), SQUARE))
+    tiers = ["drag"] * 20 + ["drop"] * 20
+    target_stats = statistic_matrix(cloth_statistics(target, SQUARE))
+    shape = [j for j, s in enumerate(STATISTICS) if s in SHAPE_STATISTICS]
+    mix = fit_tier_mix(stats, tiers, target_stats, shape)
+    assert abs(mix["weights"]["drag"] - 0.8) <= 0.1 + 1e-9, mix["weights"]
+    assert mix["counts"]["drop"] >= 1 and mix["scored"] >= 8
+    assert fit_tier_mix(stats[:20], tiers[:20], target_stats, shape) is None   # one tier: nothing to fit

@@ -18,10 +18,11 @@ lanes of a float64 vector; contacts, candidate lists and the health pass compute
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, prange
+from numba import njit
 from numba.core import types
 from numba.extending import intrinsic
 
@@ -678,7 +679,7 @@ def _lap(cycles, k, since):
     return now
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                faces, vert_tris, stitches, seam_vertex,
                grip_pos, grip_active, grip_verts, prog_len, settle_frames,
@@ -996,7 +997,12 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                         lra_limit[g, i, l] = np.inf
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+def _compliance(k: float, h2: float) -> float:
+    """XPBD compliance over a substep squared, 1 / (k h^2); inf for a stiffness of 0."""
+    d = float(k) * float(h2)
+    return 1.0 / d if d != 0.0 else math.inf
+
+
 def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               faces, vert_tris, stitches, seam_vertex,
               grip_pos, grip_active, grip_verts, prog_len, settle_frames,
@@ -1006,7 +1012,10 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               n_groups, lanes, out_frames, out_status, out_contacts, out_builds, profile, cycles):
     """Simulate every cloth of the batch through its gripper programme, in place.
 
-    The batch is dealt to `n_groups` groups (one per thread), each run `lanes` cloths at a time.
+    The batch is dealt to `n_groups` groups, each run `lanes` cloths at a time by `_run_group` in a
+    thread of its own (the kernel releases the GIL; the groups share no state, so the results do not
+    depend on the threads). Threads rather than a `prange` loop: the kernel is then compiled once, not
+    a second time inside a parallel loop (about 30 of 75 s on first use).
     Shapes: x_all, v_all `[B, V, 3]`; grip_pos `[B, G, T, 3]`; grip_active `[B, G, T]`;
     grip_verts `[B, G, K]`; out_frames, out_status, out_contacts, out_builds `[B]` (out_builds: how
     often the self-collision candidate list was rebuilt). `profile`: add each thread's processor cycles
@@ -1016,19 +1025,27 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
     n_batch = x_all.shape[0]
     h = frame_dt / substeps
     h2 = h * h
-    a_stretch = 1.0 / (k_stretch * h2)
-    a_compress = 1.0 / (k_compress * h2)
-    a_shear = 1.0 / (k_shear * h2)
-    a_bend_w = 1.0 / (k_bend_w * h2) if k_bend_w > 0 else 1e30
-    a_bend_f = 1.0 / (k_bend_f * h2) if k_bend_f > 0 else 1e30
-    a_stitch = 1.0 / (k_stitch * h2)
-    for grp in prange(n_groups):
+    a_stretch = _compliance(k_stretch, h2)
+    a_compress = _compliance(k_compress, h2)
+    a_shear = _compliance(k_shear, h2)
+    a_bend_w = _compliance(k_bend_w, h2) if k_bend_w > 0 else 1e30
+    a_bend_f = _compliance(k_bend_f, h2) if k_bend_f > 0 else 1e30
+    a_stitch = _compliance(k_stitch, h2)
+
+    def group(grp: int) -> None:
         members = np.arange(grp, n_batch, n_groups)
         if members.shape[0] == 0:
-            continue
+            return
         _run_group(members, min(lanes, members.shape[0]), x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                    faces, vert_tris, stitches, seam_vertex, grip_pos, grip_active, grip_verts, prog_len,
                    settle_frames, frame_dt, substeps, a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                    damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
                    table_z, self_collision, settle_dist, settle_window, strain_limit,
                    out_frames, out_status, out_contacts, out_builds, profile, cycles[grp])
+
+    if n_groups <= 1:
+        group(0)
+        return
+    with ThreadPoolExecutor(max_workers=n_groups) as pool:
+        for done in [pool.submit(group, grp) for grp in range(n_groups)]:
+            done.result()

@@ -191,17 +191,16 @@ class ClothSimulator:
         # One group of cloths per thread; within a group, a lane whose cloth ends takes the next.
         n_groups = min(b, numba.get_num_threads())
         cycles = np.zeros((n_groups, len(_kernels.SECTIONS)), dtype=np.int64)
-        with numba.parallel_chunksize(1):
-            _kernels.run_batch(
-                x, v, self.inv_mass, self.rest_vertices, t.layers, t.rows, t.cols, dx, dy,
-                t.faces, self.vert_tris, t.stitches, self.seam_vertex,
-                trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
-                s.frame_dt, int(s.substeps), k["stretch"], k["compress"], k["shear"], k["bend_warp"], k["bend_weft"],
-                k["stitch"], t.layer_gap,
-                p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
-                p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
-                bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
-                n_groups, self.lanes, frames, status, contacts, builds, self.profile, cycles)
+        _kernels.run_batch(
+            x, v, self.inv_mass, self.rest_vertices, t.layers, t.rows, t.cols, dx, dy,
+            t.faces, self.vert_tris, t.stitches, self.seam_vertex,
+            trajectory.positions, trajectory.active, trajectory.vertices, trajectory.lengths, trajectory.settle_frames,
+            s.frame_dt, int(s.substeps), k["stretch"], k["compress"], k["shear"], k["bend_warp"], k["bend_weft"],
+            k["stitch"], t.layer_gap,
+            p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
+            p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
+            bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
+            n_groups, self.lanes, frames, status, contacts, builds, self.profile, cycles)
         if self.profile:
             self.cycles += cycles.sum(axis=0)
             self.profiled_frames += int(frames.sum())

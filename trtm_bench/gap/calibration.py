@@ -37,6 +37,12 @@ Holm's correction over the statistics. `energy_test` compares the whole statisti
 the energy distance of the vectors standardised by the target's spread, with a permutation p-value.
 `split_halves` splits the target into a fit half and a held-out half (a fit of the model uses only
 the first; both are reported).
+
+Tier mix (`fit_tier_mix`): the target's split may hold the three tiers in other proportions than a
+generated set. Proportions on a simplex grid (steps of `MIX_STEP`) are scored by the energy distance
+of the shape statistics between the largest subsample of the simulated set with those proportions
+(`mix_subsample`: the first cloths of each tier) and the fit half; the best is tested on the held-out
+half only.
 """
 
 from __future__ import annotations
@@ -78,6 +84,8 @@ SAMPLE_M = 0.0005
 CELL_SAMPLES = 4
 _OFFSET = (0.37, 0.61)
 _CHUNK = 16
+# Grid of the fitted tier proportions.
+MIX_STEP = 0.1
 
 
 @njit(parallel=True, cache=True)
@@ -395,9 +403,77 @@ def same_cloth(a: ClothTemplate, b: ClothTemplate) -> bool:
         np.allclose([a.size_x, a.size_y], [b.size_x, b.size_y], rtol=1e-6)
 
 
+def energy_distance(a: np.ndarray, b: np.ndarray, scale: np.ndarray) -> float:
+    """The energy distance of `energy_test` (all pairs, diagonal included) without its permutations.
+
+    Shapes: a `[N_a, S]`, b `[N_b, S]`, scale `[S]` -> float (standardised units)."""
+    a, b = np.asarray(a, np.float64) / scale, np.asarray(b, np.float64) / scale
+
+    def mean_dist(x: np.ndarray, y: np.ndarray) -> float:
+        return float(np.sqrt(((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)).mean())
+
+    return 2.0 * mean_dist(a, b) - mean_dist(a, a) - mean_dist(b, b)
+
+
+def mix_subsample(tiers: list[str], weights: dict[str, float]) -> np.ndarray:
+    """Indices of the largest subsample with the tier proportions `weights` (tier -> share, summing to
+    1): of each tier its first cloths, in the set's order. Empty when a tier with a share has no cloth.
+
+    Shapes: tiers `[N]` -> sorted indices `[M]`."""
+    tiers = list(tiers)
+    by_tier = {t: [i for i, x in enumerate(tiers) if x == t] for t in weights}
+    shares = {t: w for t, w in weights.items() if w > 1e-9}
+    if not shares or any(not by_tier[t] for t in shares):
+        return np.zeros(0, dtype=np.int64)
+    total = min(len(by_tier[t]) / w for t, w in shares.items())
+    idx = [i for t, w in shares.items() for i in by_tier[t][: int(np.floor(w * total + 1e-9))]]
+    return np.sort(np.asarray(idx, dtype=np.int64))
+
+
+def mix_grid(names: list[str], step: float = MIX_STEP) -> list[dict[str, float]]:
+    """Every proportion of the tiers `names` on a simplex grid of `step` (shares summing to 1)."""
+    k = int(round(1.0 / step))
+    if k < 1 or abs(k * step - 1.0) > 1e-9:
+        raise ValueError(f"step: expected 1 / an integer, got {step}")
+
+    def parts(n: int, left: int) -> list[list[int]]:
+        return [[left]] if n == 1 else [[i] + rest for i in range(left + 1) for rest in parts(n - 1, left - i)]
+
+    return [{t: c / k for t, c in zip(names, combo)} for combo in parts(len(names), k)]
+
+
+def fit_tier_mix(stats: np.ndarray, tiers: list[str], target_fit: np.ndarray, columns: list[int],
+                 step: float = MIX_STEP, min_n: int = 6) -> dict[str, Any] | None:
+    """The tier proportions whose subsample (`mix_subsample`) is nearest the fit half of the target by
+    the energy distance of the statistic columns `columns` (standardised by the fit half's sd).
+
+    Returns {weights, counts, indices, distance, scored} or None (one tier only, or no proportion
+    leaves `min_n` cloths). Shapes: stats `[N, S]`, tiers `[N]`, target_fit `[N_t, S]`."""
+    names = [t for t in ("drag", "fold", "drop") if t in tiers] + sorted(set(tiers) - {"drag", "fold", "drop"})
+    if len(names) < 2:
+        return None
+    fit = target_fit[np.isfinite(target_fit).all(axis=1)][:, columns]
+    scale = _scale(fit, fit)
+    best: dict[str, Any] | None = None
+    scored = 0
+    for weights in mix_grid(names, step):
+        idx = mix_subsample(tiers, weights)
+        idx = idx[np.isfinite(stats[idx]).all(axis=1)] if len(idx) else idx
+        if len(idx) < min_n:
+            continue
+        scored += 1
+        d = energy_distance(stats[idx][:, columns], fit, scale)
+        if best is None or d < best["distance"] - 1e-12:
+            counts = {t: int(sum(1 for i in idx if tiers[i] == t)) for t in names}
+            best = {"weights": weights, "counts": counts, "indices": idx.tolist(), "distance": d}
+    if best is not None:
+        best["scored"] = scored
+    return best
+
+
 def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarray, template: ClothTemplate, *,
                            target_name: str = "target", seed: int = 0, n_perm: int = N_PERMUTATIONS,
-                           n_boot: int = N_RESAMPLES) -> dict[str, Any]:
+                           n_boot: int = N_RESAMPLES, tiers: dict[str, list[str]] | None = None) -> dict[str, Any]:
     """Compare named sets of simulated cloths with target meshes, against each half of the target.
 
     The target is split by `split_halves(len(target), seed)`; each set is compared with the fit half
@@ -405,6 +481,9 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
     standardised by that half's spread); the two halves are also tested against each other, the
     reference for what one distribution gives. Returns a JSON-ready dict: statistics (descriptions),
     halves (target indices), per-cloth values, and per set and half the comparisons and the test.
+    With `tiers` (set name -> the tier of each cloth), a set of several tiers also gets `tier_mix`: the
+    proportions fitted on the fit half (`fit_tier_mix`, shape statistics) and that subsample's tests
+    on the held-out half.
 
     Shapes: simulated name -> `[N, V, 3]` metres; target_m `[N_t, V, 3]` metres.
     """
@@ -436,6 +515,15 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
                 "energy": energy_test(stats, target_stats[idx], n_perm, sub_seed).to_dict(),
                 # the same test without the edge-strain statistics: what is left of the gap besides edge lengths
                 "energy_shape": energy_test(stats[:, shape], target_stats[idx][:, shape], n_perm, sub_seed).to_dict()}
+        mix = fit_tier_mix(stats, tiers[name], target_stats[fit], shape) if tiers and name in tiers else None
+        if mix is not None:
+            sub, mix_seed = stats[mix["indices"]], seed + 1000 * (k + 1) + 700
+            mix["held"] = {
+                "n_target": len(held),
+                "statistics": [c.to_dict() for c in compare_statistics(sub, target_stats[held], n_boot, mix_seed)],
+                "energy": energy_test(sub, target_stats[held], n_perm, mix_seed).to_dict(),
+                "energy_shape": energy_test(sub[:, shape], target_stats[held][:, shape], n_perm, mix_seed).to_dict()}
+            entry["tier_mix"] = mix
         result["sets"][name] = entry
     return result
 

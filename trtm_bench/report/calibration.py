@@ -83,6 +83,24 @@ def calibration_markdown(result: dict[str, Any]) -> str:
             es = entry["halves"][half].get("energy_shape") or {}
             lines.append(f"| {name} | {entry['n']} | {half} | {e['n_b']} | {_num(e['distance'])} | "
                          f"{_p(e['p_value'])} | {_num(es.get('distance'))} | {_p(es.get('p_value'))} |")
+    mixes = {name: entry["tier_mix"] for name, entry in result["sets"].items() if entry.get("tier_mix")}
+    if mixes:
+        goal = ("coverage", "top_mm", "mean_height_mm")
+        lines += ["", "## Tier mix fitted on the fit half", "",
+                  "The tier proportions (simplex grid) whose subsample (the first cloths of each tier) is nearest "
+                  "the fit half by the energy distance of the shape statistics; tested on the held-out half only. "
+                  "Means on the held-out half: subsample against target.", "",
+                  "| set | proportions | n | energy (fit, shape) | p held | p held, without edge strains | "
+                  + " | ".join(goal) + " |",
+                  "|---|---|---|---|---|---|" + "---|" * len(goal)]
+        for name, mix in mixes.items():
+            held = mix["held"]
+            by = {c["statistic"]: c for c in held["statistics"]}
+            props = ", ".join(f"{t} {w:.1f}" for t, w in mix["weights"].items())
+            cells = [name, props, str(len(mix["indices"])), _num(mix["distance"]), _p(held["energy"]["p_value"]),
+                     _p(held["energy_shape"]["p_value"])]
+            cells += [f"{_num(by[g]['simulated']['mean'])} vs {_num(by[g]['target']['mean'])}" for g in goal if g in by]
+            lines.append("| " + " | ".join(cells) + " |")
     for name, entry in result["sets"].items():
         lines += ["", f"## {name} ({entry['n']} cloths)", "",
                   "| statistic | simulated | target fit | diff (fit) | p fit | target held | diff (held) | p held |",
@@ -172,9 +190,9 @@ def run_calibration_compare(simulated: dict[str, str | Path], measured: str | Pa
     from trtm_bench.gap.meshes import load_measured_meshes
 
     target = load_measured_meshes(measured)
-    sets = {}
+    sets, tiers = {}, {}
     for name, folder in simulated.items():
-        vertices, template, _ = read_simulated(folder)
+        vertices, template, tiers[name] = read_simulated(folder)
         if not same_cloth(template, target.template):
             raise DataError(f"{folder}: cloths of {template.name}, the meshes of {measured} are of "
                             f"{target.template.name} (expected one cloth)")
@@ -182,7 +200,7 @@ def run_calibration_compare(simulated: dict[str, str | Path], measured: str | Pa
     kwargs = {k: v for k, v in (("n_perm", n_perm), ("n_boot", n_boot)) if v is not None}
     target_name = Path(measured).resolve().name
     result = calibration_comparison(sets, target.vertices_m, target.template, target_name=target_name,
-                                    seed=seed, **kwargs)
+                                    seed=seed, tiers=tiers, **kwargs)
     result["source"] = str(target.meta.get("source") or measured)
     result["measured"] = str(measured)
     result["simulated"] = {name: str(folder) for name, folder in simulated.items()}

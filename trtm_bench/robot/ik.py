@@ -28,6 +28,8 @@ import numpy as np
 from trtm_bench.robot.yumi import YuMi
 
 DOWN = np.array([0.0, 0.0, -1.0])
+# identities of the step's sizes (position 3, with an axis 5, joints 7, soft axis 2), made once
+_EYE = {k: np.eye(k) for k in (2, 3, 5, 7)}
 
 
 @dataclass(frozen=True)
@@ -198,22 +200,25 @@ class ArmIK:
             if it > 10 and pe > 10 * o.tol_pos and history[-6] - pe < 0.01 * history[-6]:
                 break
             free = np.ones(n, bool)
+            eye_e = _EYE[len(e1)]
+            damp = lam2 + 1e-2 * float(e1 @ e1)
             for _ in range(3):
-                jf = j1 * free
+                # (multiplying by an all-true mask changes nothing: it is skipped)
+                jf = j1 if free.all() else j1 * free
                 # Damping grows with the error so far-away starts take cautious steps.
-                a = jf @ jf.T + (lam2 + 1e-2 * float(e1 @ e1)) * np.eye(len(e1))
+                a = jf @ jf.T + damp * eye_e
                 pinv = jf.T @ np.linalg.inv(a)
                 dq = pinv @ e1
-                null = np.eye(n) - pinv @ jf
+                null = _EYE[n] - pinv @ jf
                 if soft_axis is not None and axis is None:
-                    j2n = (j2 * free) @ null
-                    a2 = j2n @ j2n.T + 1e-2 * np.eye(2)
+                    j2n = (j2 if free.all() else j2 * free) @ null
+                    a2 = j2n @ j2n.T + 1e-2 * _EYE[2]
                     p2 = j2n.T @ np.linalg.inv(a2)
                     # The soft correction is rate-limited so a trajectory turns the wrist smoothly.
                     e2n = float(np.sqrt(e2 @ e2))
                     e2s = e2 * (o.soft_axis_rate / e2n) if e2n > o.soft_axis_rate else e2
                     dq = dq + null @ (p2 @ (e2s - j2 @ dq))
-                    null = null @ (np.eye(n) - p2 @ j2n)
+                    null = null @ (_EYE[n] - p2 @ j2n)
                 if o.posture_gain > 0:
                     dq = dq + null @ (o.posture_gain * (self.rest - q) * free)
                 if o.elbow_gain > 0:
