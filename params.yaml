@@ -118,8 +118,10 @@ gap:
   out: reports/gap
   causes: null                      # null: every named cause (trtm_bench/gap/causes.py)
   alpha: 0.05                       # family-wise error over the causes tested in a round
-  grid_n: 5
-  n_sim: 12                         # simulated cloths compared with the measured distribution
+  # grid values per simulated cause and simulated cloths compared with the measured distribution
+  # (smoke: fewer of both, every cause still fitted)
+  grid_n: {smoke: 3, cpu: 5, paper: 5}
+  n_sim: {smoke: 6, cpu: 12, paper: 12}
   image_px: 180
   device: cpu
   # the fitted extension's gain downstream: the reference model fine-tuned on `counts` samples per tier

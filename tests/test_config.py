@@ -45,7 +45,8 @@ def _set(params: dict, dotted: str, value) -> None:
 @pytest.mark.parametrize("dotted, value, message", [
     ("profiles.cpu.epochs", "x", "profiles.cpu.epochs: expected an integer, got 'x'"),
     ("train.augment", "yes", "train.augment: expected true or false, got 'yes'"),
-    ("gap.n_sim", True, "gap.n_sim: expected an integer, got True"),
+    ("gap.n_sim.smoke", True, "gap.n_sim.smoke: expected an integer, got True"),
+    ("gap.n_sim", 12, "gap.n_sim: expected a mapping of profile names \\(every profile\\) to an integer, got 12"),
     ("import_real.cloths", "shirt", "import_real.cloths: expected a list, each a string, got 'shirt'"),
     ("manip.rollout.variants", [{"stretch": "far"}], r"manip.rollout.variants\[0\].stretch: expected a number"),
     ("base.profile", "gpu", r"base.profile: expected one of the profiles \(smoke, cpu, paper\), got 'gpu'"),

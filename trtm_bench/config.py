@@ -260,8 +260,8 @@ class Gap:
     out: str
     causes: tuple[str, ...] | None   # None: every named cause
     alpha: float
-    grid_n: int
-    n_sim: int
+    grid_n: EveryProfile[int]   # grid values per simulated cause
+    n_sim: EveryProfile[int]    # simulated cloths per model
     image_px: int
     device: str
     downstream: GapDownstream

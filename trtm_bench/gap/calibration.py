@@ -410,6 +410,7 @@ def energy_distance(a: np.ndarray, b: np.ndarray, scale: np.ndarray) -> float:
     a, b = np.asarray(a, np.float64) / scale, np.asarray(b, np.float64) / scale
 
     def mean_dist(x: np.ndarray, y: np.ndarray) -> float:
+        """Mean Euclidean distance over all pairs of rows of x and y."""
         return float(np.sqrt(((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)).mean())
 
     return 2.0 * mean_dist(a, b) - mean_dist(a, a) - mean_dist(b, b)
@@ -437,6 +438,7 @@ def mix_grid(names: list[str], step: float = MIX_STEP) -> list[dict[str, float]]
         raise ValueError(f"step: expected 1 / an integer, got {step}")
 
     def parts(n: int, left: int) -> list[list[int]]:
+        """Every way of writing `left` as n non-negative integers, in order."""
         return [[left]] if n == 1 else [[i] + rest for i in range(left + 1) for rest in parts(n - 1, left - i)]
 
     return [{t: c / k for t, c in zip(names, combo)} for combo in parts(len(names), k)]
