@@ -126,6 +126,10 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
     return _bench(args, "model", configs=args.configs, batches=args.batch, reps=args.reps, device=args.device)
 
 
+def cmd_bench_losses(args: argparse.Namespace) -> int:
+    return _bench(args, "losses", points=args.points, reps=args.reps)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -215,6 +219,7 @@ EXAMPLES = {
     "bench sim": "trtm-bench bench sim --json reports/bench_sim.json",
     "bench generate": "trtm-bench bench generate --samples 32 --batch 32 --json reports/bench_generate.json",
     "bench model": "trtm-bench bench model --configs cpu,paper --json reports/bench_model.json",
+    "bench losses": "trtm-bench bench losses --json reports/bench_losses.json",
 }
 
 
@@ -396,6 +401,11 @@ def build_parser() -> argparse.ArgumentParser:
     b_mod.add_argument("--reps", type=_positive, default=5, help="timed repetitions of each (default: 5)")
     b_mod.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     b_mod.set_defaults(func=cmd_bench_model)
+    b_loss = bench_sub.add_parser("losses", help="the soft silhouette and the chamfer metric against their dense forms")
+    b_loss.add_argument("--json", help="write the full report here")
+    b_loss.add_argument("--points", type=_positive, default=150_000, help="points per chamfer cloud (default: 150000)")
+    b_loss.add_argument("--reps", type=_positive, default=3, help="timed calls after the first, their median taken (default: 3)")
+    b_loss.set_defaults(func=cmd_bench_losses)
     for path, p in verb_parsers(parser):
         if not p.epilog and " ".join(path) in EXAMPLES:
             p.epilog = "example: " + EXAMPLES[" ".join(path)]

@@ -115,3 +115,14 @@ def test_bench_model_reports_each_config(monkeypatch):
     e = report["configs"]["tiny"]
     assert e["forward_ms_per_image_b1"] > 0 and e["forward_ms_per_image_b2"] > 0 and e["train_samples_per_s"] > 0
     assert "tiny" in bm.format_table(report)
+
+
+def test_bench_losses_compares_both_forms_on_the_same_inputs():
+    from trtm_bench.bench.losses import format_table, run_bench
+
+    report = run_bench(sizes=((1, 16),), points=500, cloud_batch=2, reps=1)
+    (r,) = report["rasterize"]
+    assert r["batch"] == 1 and r["image_px"] == 16 and r["ours_ms"] > 0 and r["dense_ms"] > 0
+    assert r["silhouette_max_abs_diff"] < 1e-5 and r["gradient_max_rel_diff"] < 1e-4
+    assert report["chamfer"]["max_abs_diff_mm"] < 1e-9
+    assert "soft silhouette batch   1 at  16 px" in format_table(report)

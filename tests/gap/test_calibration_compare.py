@@ -289,6 +289,9 @@ def test_calibrate_compare_writes_report(tmp_path):
     vertices, template, tiers = read_simulated(tmp_path / "before")
     assert vertices.shape == (12, 441, 3) and template.name == "template_square"
     assert sorted(tiers) == ["drag"] * 6 + ["drop"] * 6
+    few, _, few_tiers = read_simulated(tmp_path / "before", per_tier=2)
+    assert few.shape == (4, 441, 3) and sorted(few_tiers) == ["drag", "drag", "drop", "drop"]
+    np.testing.assert_array_equal(few[:2], vertices[:2])
     out = tmp_path / "report"
     out.mkdir()
     (out / "keep.txt").write_text("mine")

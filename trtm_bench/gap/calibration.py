@@ -530,8 +530,9 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
     return result
 
 
-def read_simulated(root: str | Path) -> tuple[np.ndarray, ClothTemplate, list[str]]:
-    """The final meshes of a generated set (a tier folder or a folder of tiers), pooled over its tiers.
+def read_simulated(root: str | Path, per_tier: int | None = None) -> tuple[np.ndarray, ClothTemplate, list[str]]:
+    """The final meshes of a generated set (a tier folder or a folder of tiers), pooled over its tiers;
+    with `per_tier`, the first `per_tier` samples of each tier folder only.
 
     Returns vertices `[N, V, 3]` metres, the set's template (from the manifests; one for all tiers)
     and the tier of every sample `[N]`; errors name the folder.
@@ -559,8 +560,16 @@ def read_simulated(root: str | Path) -> tuple[np.ndarray, ClothTemplate, list[st
         template = get_template(names.pop())
     except ValueError as exc:
         raise DataError(f"{root}: field 'template': {exc}") from None
-    ds = load_dataset(root)
-    samples = [ds[i] for i in range(len(ds))]
+    if per_tier is not None and per_tier < 1:
+        raise ValueError(f"per_tier: expected a positive count, got {per_tier}")
+    if per_tier is None:
+        ds = load_dataset(root)
+        samples = [ds[i] for i in range(len(ds))]
+    else:
+        samples = []
+        for folder in folders:
+            ds = load_dataset(folder)
+            samples += [ds[i] for i in range(min(per_tier, len(ds)))]
     if not samples:
         raise DataError(f"{root}: no samples")
     vertices = np.stack([s[schema.VERTICES].numpy().astype(np.float64) for s in samples])

@@ -3,9 +3,9 @@ differentiable silhouette/depth (SoftRas-style aggregation) for the reconstructi
 
 Vertices come in the registered image-centred frame (`Registration.to_frame`, metres) and are
 projected by the same pinhole as `render.registration`; pixels follow `raster.TopView` (rows grow
-as y falls). The dense pixel x triangle evaluation is chunked over pixels; a chunk of about 2^20
-pixel-triangle pairs keeps its intermediates in cache, 4-9x faster forward and backward on 2 CPU
-cores than chunks of 2^24 (`python -m trtm_bench.bench.soft`).
+as y falls). The dense pixel x triangle evaluation is chunked over pixels; chunks of about 2^20
+pixel-triangle pairs keep each intermediate at 4 MB, which is faster on a CPU than one block of 2^24
+(`trtm-bench bench losses` measures the two side by side).
 """
 
 from __future__ import annotations

@@ -183,16 +183,18 @@ def write_calibration_report(out: str | Path, result: dict[str, Any]) -> dict[st
 
 
 def run_calibration_compare(simulated: dict[str, str | Path], measured: str | Path, out: str | Path, *,
-                            seed: int = 0, n_perm: int | None = None, n_boot: int | None = None) -> dict[str, Any]:
-    """Compare named generated sets (tier folders or folders of tiers) with a meshes folder and write the
-    report under `out`; returns the result (see `gap.calibration.calibration_comparison`)."""
+                            seed: int = 0, n_perm: int | None = None, n_boot: int | None = None,
+                            per_tier: int | None = None) -> dict[str, Any]:
+    """Compare named generated sets (tier folders or folders of tiers; with `per_tier`, the first that many
+    cloths of each tier) with a meshes folder and write the report under `out`; returns the result (see
+    `gap.calibration.calibration_comparison`)."""
     from trtm_bench.data.shards import DataError
     from trtm_bench.gap.meshes import load_measured_meshes
 
     target = load_measured_meshes(measured)
     sets, tiers = {}, {}
     for name, folder in simulated.items():
-        vertices, template, tiers[name] = read_simulated(folder)
+        vertices, template, tiers[name] = read_simulated(folder, per_tier)
         if not same_cloth(template, target.template):
             raise DataError(f"{folder}: cloths of {template.name}, the meshes of {measured} are of "
                             f"{target.template.name} (expected one cloth)")
@@ -205,6 +207,7 @@ def run_calibration_compare(simulated: dict[str, str | Path], measured: str | Pa
     result["measured"] = str(measured)
     result["simulated"] = {name: str(folder) for name, folder in simulated.items()}
     result["target_names"] = target.names
+    result["per_tier"] = per_tier
     result["files"] = {k: str(v) for k, v in
                        {kind: Path(out) / name for kind, name in FILES.items()}.items()}
     write_calibration_report(out, result)

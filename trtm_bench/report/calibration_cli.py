@@ -32,7 +32,7 @@ def cmd_calibrate_compare(args: argparse.Namespace) -> int:
     if len(set(names)) != len(names):
         raise InputError(f"--name: set names must differ, got {names} (give --name per SIM_DIR)")
     result = run_calibration_compare(dict(zip(names, args.sim_dirs)), args.measured, args.out, seed=args.seed,
-                                     n_perm=args.n_perm, n_boot=args.n_boot)
+                                     n_perm=args.n_perm, n_boot=args.n_boot, per_tier=args.per_tier)
     ref = result["target_halves_energy"]
     print(f"{Path(args.out) / FILES['markdown']}: energy test p-values (target halves against each other: "
           f"{ref['p_value']:.3g})")
@@ -57,6 +57,9 @@ def register(sub: Any) -> None:
     c.add_argument("--seed", type=int, default=0, help="seed of the halves, bootstraps and permutations")
     c.add_argument("--n-perm", type=int, default=None, help="permutations of the energy test (default 2000)")
     c.add_argument("--n-boot", type=int, default=None, help="bootstrap resamples (default 2000)")
+    c.add_argument("--per-tier", type=int, default=None, metavar="N",
+                   help="the first N cloths of each tier of every set (default: all; a large set's statistics take "
+                        "a while)")
     c.set_defaults(func=cmd_calibrate_compare)
     r = verbs.add_parser("release-meshes", help="the authors' Blender samples (RELEASE/CLOTH/simu/SPLIT) as a meshes "
                                                 "folder in metres",
