@@ -1,12 +1,12 @@
 # Written by `trtm-bench gap`: the simulator parameters of the extended model.
-# Named causes: bending
+# Named causes: depth_calibration
 cloth:
   areal_density: 0.33
   stretch_stiffness: 20000.0
   compression_ratio: 1.0
   shear_stiffness: 200.0
-  bend_rigidity_warp: 1.3333333333333334e-06
-  bend_rigidity_weft: 1.3333333333333334e-06
+  bend_rigidity_warp: 1.0327955589886445e-05
+  bend_rigidity_weft: 0.00015491933384829672
   damping: 1.0
   internal_damping: 20.0
   air_drag: 1.0
