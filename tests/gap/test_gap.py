@@ -396,3 +396,19 @@ def test_a_written_extension_is_the_model_generation_simulates(tmp_path):
     assert generation_model() == {"params": ClothParams(), "slip": 0.0, "calibration": Calibration()}
     with pytest.raises(ValueError, match="give one"):
         generation_model(paths["cloth_params"], paths["extension"])
+
+
+def test_unpaired_names_the_significant_cause_not_the_largest_gain():
+    """A cause of larger held-out gain whose interval reaches 0 is not named, nor does it make the extension."""
+    from trtm_bench.gap.unpaired import UnpairedFit, UnpairedResult, choose_named
+
+    loose = UnpairedFit("anisotropy", ["warp_weft_ratio"], [""], [0.07], 3.7, 2.14, -0.04, 4.24, significant=False)
+    sure = UnpairedFit("depth_calibration", ["depth_scale", "depth_offset"], ["", "m"], [0.1, 0.001], 1.8, 2.03,
+                       0.17, 4.0, significant=True)
+    assert choose_named([loose, sure]) is sure
+    assert choose_named([loose]) is None
+    result = UnpairedResult("unpaired", [], [loose, sure], ["depth_calibration"], None, None, 10, 6, 180, 0.05,
+                            np.zeros((10, 1)), np.zeros((6, 1)))
+    assert result.named_fit("depth_calibration") is sure
+    with pytest.raises(KeyError, match="tilt"):
+        result.named_fit("tilt")

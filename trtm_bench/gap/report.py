@@ -526,7 +526,7 @@ def write_unpaired_report(out: str | Path, result: UnpairedResult, source: str, 
                      f"[{_fmt(c.low)}, {_fmt(c.high)}] | {c.p_value:.3g} | {c.p_holm:.3g} |")
     lines += ["", "## Which cause explains it", ""]
     if result.named:
-        f = result.fits[0]
+        f = result.named_fit(result.named[0])
         lines.append(f"- **{f.name}** ({lib[f.name].description}): " + ", ".join(
             quantity(p, v, u) for p, u, v in zip(f.parameters, f.units, f.values)) +
             f"; held-out gain {f.gain:.2f} [{f.gain_low:.2f}, {f.gain_high:.2f}].")

@@ -93,6 +93,19 @@ class UnpairedResult:
     simulated_stats: np.ndarray
     extras: dict[str, Any] = field(default_factory=dict)
 
+    def named_fit(self, name: str) -> UnpairedFit:
+        """The fit of cause `name` (e.g. the named one, `named[0]`: the significant cause of largest held-out gain)."""
+        for f in self.fits:
+            if f.name == name:
+                return f
+        raise KeyError(f"no fit of cause {name!r}")
+
+
+def choose_named(fits: list[UnpairedFit]) -> UnpairedFit | None:
+    """The cause to name of `fits` ranked by held-out gain: the first significant one (a larger gain
+    whose interval reaches 0 is not named), or None."""
+    return next((f for f in fits if f.significant), None)
+
 
 class InfeasibleModel(RuntimeError):
     """A candidate model under which the simulator makes no sound cloth (it is skipped)."""
@@ -239,13 +252,10 @@ class UnpairedAnalysis:
             fits.append(UnpairedFit(cause.name, [p.name for p in cause.parameters], [p.unit for p in cause.parameters],
                                     list(best), d_train0 - best_d, float(gain), lo, hi, significant=lo > 0))
         fits.sort(key=lambda f: -f.gain)
-        named = [f.name for f in fits if f.significant]
-        lib = make_causes(self.base)
-        extended = self.base
-        if named:
-            top = fits[0]
-            extended = lib[top.name].apply(self.base, tuple(top.values))
-        return UnpairedResult("unpaired", comparisons, fits, named[:1], self.base, extended, len(self.meas),
+        top = choose_named(fits)
+        extended = self.base if top is None else make_causes(self.base)[top.name].apply(self.base, tuple(top.values))
+        named = [] if top is None else [top.name]
+        return UnpairedResult("unpaired", comparisons, fits, named, self.base, extended, len(self.meas),
                               len(base_stats), self.meas.shape[-1], self.alpha, self.meas_stats, base_stats)
 
 
