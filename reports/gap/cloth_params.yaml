@@ -5,8 +5,8 @@ cloth:
   stretch_stiffness: 20000.0
   compression_ratio: 1.0
   shear_stiffness: 200.0
-  bend_rigidity_warp: 1.0327955589886445e-05
-  bend_rigidity_weft: 0.00015491933384829672
+  bend_rigidity_warp: 4.0e-05
+  bend_rigidity_weft: 4.0e-05
   damping: 1.0
   internal_damping: 20.0
   air_drag: 1.0
