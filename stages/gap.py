@@ -30,7 +30,8 @@ def main() -> None:
         measured = gap.measured
         write_unpaired_from_release(gap.release, measured, gap.cloth)
     run_gap(Path(measured), Path(gap.out), causes=list(gap.causes) if gap.causes else None, seed=params.base.seed,
-            alpha=gap.alpha, grid_n=params.active(gap.grid_n), n_sim=params.active(gap.n_sim), image_px=gap.image_px, device=gap.device)
+            alpha=gap.alpha, grid_n=params.active(gap.grid_n), n_sim=params.active(gap.n_sim), image_px=gap.image_px,
+            device=gap.device)
 
 
 if __name__ == "__main__":

@@ -404,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
     b_loss = bench_sub.add_parser("losses", help="the soft silhouette and the chamfer metric against their dense forms")
     b_loss.add_argument("--json", help="write the full report here")
     b_loss.add_argument("--points", type=_positive, default=150_000, help="points per chamfer cloud (default: 150000)")
-    b_loss.add_argument("--reps", type=_positive, default=3, help="timed calls after the first, their median taken (default: 3)")
+    b_loss.add_argument("--reps", type=_positive, default=3,
+                        help="timed calls after the first, their median taken (default: 3)")
     b_loss.set_defaults(func=cmd_bench_losses)
     for path, p in verb_parsers(parser):
         if not p.epilog and " ".join(path) in EXAMPLES:

@@ -74,10 +74,12 @@ def run_bench(sizes: tuple[tuple[int, int], ...] = ((4, 64), (32, 64), (4, 128))
         (ours_first, ours_ms), (dense_first, dense_ms) = results["ours_ms"], results["dense_ms"]
         out["rasterize"].append({
             "batch": b, "image_px": px, "faces": int(faces.shape[0]),
-            "ours_first_ms": ours_first, "dense_first_ms": dense_first, "first_dense_over_ours": dense_first / ours_first,
+            "ours_first_ms": ours_first, "dense_first_ms": dense_first,
+            "first_dense_over_ours": dense_first / ours_first,
             "ours_ms": ours_ms, "dense_ms": dense_ms, "dense_over_ours": dense_ms / ours_ms,
             "silhouette_max_abs_diff": float((results["ours"][0] - results["dense"][0]).abs().max()),
-            "gradient_max_rel_diff": float((results["ours"][1] - results["dense"][1]).abs().max()) / max(grad_scale, 1e-30)})
+            "gradient_max_rel_diff": float((results["ours"][1] - results["dense"][1]).abs().max())
+            / max(grad_scale, 1e-30)})
     pts = torch.rand(cloud_batch, points, 3, generator=gen, dtype=torch.float64) * 0.3
     pred = torch.rand(cloud_batch, template.n_vertices, 3, generator=gen, dtype=torch.float64) * 0.3
     res: dict[str, torch.Tensor] = {}

@@ -188,7 +188,8 @@ def chamfer_mm(points_m, pred_m, mask=None) -> torch.Tensor:
     predicted vertex, gives NaN.
 
     The nearest vertex is found exactly with a k-d tree over the predicted vertices (float64), a
-    720 px image having up to ~2e5 cloth pixels: about 12x faster than the dense distance matrix.
+    720 px image having up to ~2e5 cloth pixels: 5-6x faster than the dense distance matrix on
+    this project's CPU (`trtm-bench bench losses`).
 
     Shapes: points_m `[B, N, 3]` metres (padded clouds marked by `mask` `[B, N]` bool),
     pred_m `[B, V, 3]` metres -> `[B]`.

@@ -460,7 +460,7 @@ def fit_tier_mix(stats: np.ndarray, tiers: list[str], target_fit: np.ndarray, co
     scored = 0
     for weights in mix_grid(names, step):
         idx = mix_subsample(tiers, weights)
-        idx = idx[np.isfinite(stats[idx]).all(axis=1)] if len(idx) else idx
+        idx = idx[np.isfinite(stats[idx]).all(axis=1)]
         if len(idx) < min_n:
             continue
         scored += 1

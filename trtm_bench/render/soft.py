@@ -4,7 +4,8 @@ differentiable silhouette/depth (SoftRas-style aggregation) for the reconstructi
 Vertices come in the registered image-centred frame (`Registration.to_frame`, metres) and are
 projected by the same pinhole as `render.registration`; pixels follow `raster.TopView` (rows grow
 as y falls). The dense pixel x triangle evaluation is chunked over pixels; chunks of about 2^20
-pixel-triangle pairs keep each intermediate at 4 MB, which is faster on a CPU than one block of 2^24
+pixel-triangle pairs keep each intermediate at 4 MB. On this project's CPU repeated calls run 1.1-3x
+faster than with one block of 2^24, though a first call at a new size can be slower
 (`trtm-bench bench losses` measures the two side by side).
 """
 
