@@ -105,6 +105,8 @@ stages:
     plots:
       - reports/calibration/calibration_hist.png:
           cache: false
+      - reports/calibration/calibration_strain_turn.png:
+          cache: false
   train:
     cmd: python stages/train.py
     deps:

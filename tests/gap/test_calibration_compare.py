@@ -19,6 +19,7 @@ from trtm_bench.gap.calibration import (
     energy_test,
     read_simulated,
     split_halves,
+    strain_by_turn,
 )
 from trtm_bench.gap.meshes import load_measured_meshes, write_meshes_from_release
 from trtm_bench.manip.metrics import target_vertices
@@ -87,6 +88,38 @@ def test_stretched_and_compressed_strains():
     assert s["strain_min"][1] == pytest.approx(-0.2) and s["strain_p10"][1] == pytest.approx(-0.2)
     assert s["strain_max"][1] == pytest.approx(0.0, abs=1e-12)
     assert s["coverage"][0] == pytest.approx(1.21, abs=0.03) and s["coverage"][1] == pytest.approx(0.8, abs=0.02)
+
+
+def _creased(theta: float, shorten: float) -> np.ndarray:
+    """The square with its right half (x > 0) turned up by `theta` about the middle column, then moved
+    back towards the crease along itself by `shorten` of an edge: the edges next to the crease turn the
+    row by theta, and the right one of them is `shorten` short."""
+    x = SQUARE.vertices_rest.copy()
+    dx = SQUARE.spacing[0]
+    right = x[:, 0] > 1e-9
+    u = np.array([np.cos(theta), 0.0, np.sin(theta)])
+    x[right] = (x[right, 0:1] - shorten * dx) * u[None] + x[right] * np.array([0.0, 1.0, 0.0])
+    return x
+
+
+def test_strain_by_turn_tells_a_fold_within_an_edge_from_a_fold_at_a_vertex():
+    theta = np.radians(120.0)
+    kept, short = _creased(theta, 0.0), _creased(theta, 0.3)
+    n_edges = 2 * SQUARE.rows * (SQUARE.cols - 3)  # edges with a neighbour on either side, both directions
+    for x, strain, share_short in ((kept, 0.0, 0.0), (short, -0.15, 0.5)):
+        bins = strain_by_turn(x[None], SQUARE, n_boot=50)
+        by = {tuple(b["turn_deg"]): b for b in bins}
+        sharp, straight = by[(90.0, 180.0)], by[(0.0, 10.0)]
+        # the two edges of every row at the crease turn by 120 degrees; every other edge runs straight on
+        assert sharp["n_edges"] == 2 * SQUARE.rows and straight["n_edges"] == n_edges - 2 * SQUARE.rows
+        assert sharp["share"]["mean"] == pytest.approx(2 * SQUARE.rows / n_edges)
+        assert sharp["strain"]["mean"] == pytest.approx(strain, abs=1e-9)
+        assert sharp["short"]["mean"] == pytest.approx(share_short)
+        assert straight["strain"]["mean"] == pytest.approx(0.0, abs=1e-9)
+        # bins without an edge carry no strain
+        assert by[(30.0, 60.0)]["n_edges"] == 0 and by[(30.0, 60.0)]["strain"]["mean"] is None
+    both = {tuple(b["turn_deg"]): b for b in strain_by_turn(np.stack([kept, short]), SQUARE, n_boot=50)}
+    assert both[(90.0, 180.0)]["strain"]["mean"] == pytest.approx(-0.075, abs=1e-9)
 
 
 def test_energy_test_same_and_shifted():
@@ -314,6 +347,9 @@ def test_calibrate_compare_writes_report(tmp_path):
     assert "## Tier mix fitted on the fit half" in md and "| before | drag " in md
     assert all(f"| {name} |" in md for name in STATISTICS)
     assert (out / "calibration_hist.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "## Where the edges are short" in md and "| 90-180 |" in md
+    assert set(data["strain_by_turn"]) == {"target fit", "target held", "before", "after"}
+    assert (out / "calibration_strain_turn.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob(".*.tmp"))
     # a set of another cloth is refused by name
     other = tmp_path / "other"

@@ -38,6 +38,10 @@ the energy distance of the vectors standardised by the target's spread, with a p
 `split_halves` splits the target into a fit half and a held-out half (a fit of the model uses only
 the first; both are reported).
 
+Where the edges are short (`strain_by_turn`): every edge's strain against the turning angle of its
+grid line across it. A cloth finer than its grid, folding within an edge, shortens the edge's chord
+where the line turns; a cloth that can fold only at its vertices keeps its edge lengths at any turn.
+
 Tier mix (`fit_tier_mix`): the target's split may hold the three tiers in other proportions than a
 generated set. Proportions on a simplex grid (steps of `MIX_STEP`) are scored by the energy distance
 of the shape statistics between the largest subsample of the simulated set with those proportions
@@ -86,6 +90,10 @@ _OFFSET = (0.37, 0.61)
 _CHUNK = 16
 # Grid of the fitted tier proportions.
 MIX_STEP = 0.1
+# `strain_by_turn`: bins of the turning angle of a grid line across an edge (degrees), and the strain
+# below which an edge counts as short.
+TURN_BINS_DEG = (0.0, 10.0, 30.0, 60.0, 90.0, 180.0)
+SHORT_STRAIN = -0.2
 
 
 @njit(parallel=True, cache=True)
@@ -249,6 +257,55 @@ def cloth_statistics(vertices_m: np.ndarray, template: ClothTemplate) -> dict[st
     out["bend_mean_deg"] = np.nanmean(bend, axis=1)
     out["bend_p90_deg"] = np.nanquantile(bend, 0.9, axis=1)
     return {name: out[name] for name in STATISTICS}
+
+
+def line_strain_and_turn(vertices_m: np.ndarray, template: ClothTemplate) -> tuple[np.ndarray, np.ndarray]:
+    """The strain of every structural edge with a neighbour edge on either side along its grid line, and
+    how far that line turns across it: the angle between the edge before and the edge after, degrees
+    (0 where the line runs straight on). A fold within an edge, finer than the grid, shortens the edge's
+    chord where the line turns; a cloth that folds only at its vertices keeps its edges at any turn.
+
+    Shapes: vertices_m `[B, V, 3]` -> strains, turns `[B, E']` (E' the edges with both neighbours).
+    """
+    x = np.asarray(vertices_m, dtype=np.float64)
+    b = len(x)
+    grid = x.reshape(b, template.layers, template.rows, template.cols, 3)
+    dx, dy = template.spacing
+    strains, turns = [], []
+    # edges along the columns (rest dx), then along the rows (rest dy)
+    for g, rest in ((grid, dx), (np.swapaxes(grid, 2, 3), dy)):
+        e = g[..., 1:, :] - g[..., :-1, :]
+        length = np.linalg.norm(e, axis=-1)
+        u = e / np.maximum(length, 1e-12)[..., None]
+        cos = np.clip(np.sum(u[..., :-2, :] * u[..., 2:, :], axis=-1), -1.0, 1.0)
+        strains.append((length[..., 1:-1] / rest - 1.0).reshape(b, -1))
+        turns.append(np.degrees(np.arccos(cos)).reshape(b, -1))
+    return np.concatenate(strains, axis=1), np.concatenate(turns, axis=1)
+
+
+def strain_by_turn(vertices_m: np.ndarray, template: ClothTemplate, n_boot: int = N_RESAMPLES,
+                   seed: int = 0) -> list[dict[str, Any]]:
+    """Edge strain by the turning angle of the grid line across the edge (`line_strain_and_turn`), per bin
+    of `TURN_BINS_DEG`: per cloth the share of its edges in the bin, their mean strain and the share of
+    them shorter than `SHORT_STRAIN`; each averaged over the cloths with a bootstrap interval (a cloth
+    without an edge in the bin is left out of that bin's strain and short share).
+
+    Shapes: vertices_m `[B, V, 3]` metres -> one dict per bin.
+    """
+    strain, turn = line_strain_and_turn(vertices_m, template)
+    out = []
+    for k, (lo, hi) in enumerate(zip(TURN_BINS_DEG[:-1], TURN_BINS_DEG[1:])):
+        inside = (turn >= lo) & ((turn < hi) if hi < TURN_BINS_DEG[-1] else (turn <= hi))
+        count = inside.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_strain = np.where(count > 0, np.where(inside, strain, 0.0).sum(axis=1) / count, np.nan)
+            short = np.where(count > 0, (inside & (strain < SHORT_STRAIN)).sum(axis=1) / count, np.nan)
+        s = seed + 10 * k
+        out.append({"turn_deg": [lo, hi], "n_edges": int(count.sum()),
+                    "share": bootstrap_mean(count / strain.shape[1], n_resamples=n_boot, seed=s).to_dict(),
+                    "strain": bootstrap_mean(mean_strain, n_resamples=n_boot, seed=s + 1).to_dict(),
+                    "short": bootstrap_mean(short, n_resamples=n_boot, seed=s + 2).to_dict()})
+    return out
 
 
 def statistic_matrix(stats: dict[str, np.ndarray]) -> np.ndarray:
@@ -482,7 +539,8 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
     and with the held-out half (`compare_statistics`, and `energy_test` on the statistic vectors
     standardised by that half's spread); the two halves are also tested against each other, the
     reference for what one distribution gives. Returns a JSON-ready dict: statistics (descriptions),
-    halves (target indices), per-cloth values, and per set and half the comparisons and the test.
+    halves (target indices), per-cloth values, per set and half the comparisons and the test, and
+    `strain_by_turn` for each half of the target and each set.
     With `tiers` (set name -> the tier of each cloth), a set of several tiers also gets `tier_mix`: the
     proportions fitted on the fit half (`fit_tier_mix`, shape statistics) and that subsample's tests
     on the held-out half.
@@ -503,6 +561,9 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
         "values": {target_name: {name: target_stats[:, j].tolist() for j, name in enumerate(STATISTICS)}},
         "sets": {}}
     shape = [j for j, name in enumerate(STATISTICS) if name in SHAPE_STATISTICS]
+    # where the edges are short: the target's halves apart, then each set
+    result["strain_by_turn"] = {f"{target_name} {h}": strain_by_turn(target_m[idx], template, n_boot, seed)
+                                for h, idx in halves.items()}
     for k, (name, vertices) in enumerate(simulated.items()):
         if name == target_name:
             raise ValueError(f"simulated: set name {name!r} is the target's")
@@ -527,6 +588,7 @@ def calibration_comparison(simulated: dict[str, np.ndarray], target_m: np.ndarra
                 "energy_shape": energy_test(sub[:, shape], target_stats[held][:, shape], n_perm, mix_seed).to_dict()}
             entry["tier_mix"] = mix
         result["sets"][name] = entry
+        result["strain_by_turn"][name] = strain_by_turn(vertices, template, n_boot, seed)
     return result
 
 

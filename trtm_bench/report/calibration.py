@@ -2,8 +2,9 @@
 
 `write_calibration_report` writes `calibration.json` (everything `gap.calibration.calibration_comparison`
 returns, per-cloth values included), `calibration.md` (the energy tests, then one table per set with
-every statistic against both halves) and `calibration_hist.png` (one panel per statistic: the
-target's halves beside each set), atomically. `run_calibration_compare` reads the folders and does it all.
+every statistic against both halves), `calibration_hist.png` (one panel per statistic: the
+target's halves beside each set) and `calibration_strain_turn.png` (edge strain by the turning angle
+of the grid line across the edge, every group), atomically. `run_calibration_compare` reads the folders and does it all.
 """
 
 from __future__ import annotations
@@ -15,10 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from trtm_bench.gap.calibration import STATISTICS, calibration_comparison, read_simulated, same_cloth
+from trtm_bench.gap.calibration import (SHORT_STRAIN, STATISTICS, calibration_comparison, read_simulated,
+                                        same_cloth)
 from trtm_bench.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
-FILES = {"json": "calibration.json", "markdown": "calibration.md", "figure": "calibration_hist.png"}
+FILES = {"json": "calibration.json", "markdown": "calibration.md", "figure": "calibration_hist.png",
+         "strain_figure": "calibration_strain_turn.png"}
 HALVES = ("fit", "held")
 
 
@@ -101,6 +104,24 @@ def calibration_markdown(result: dict[str, Any]) -> str:
                      _p(held["energy_shape"]["p_value"])]
             cells += [f"{_num(by[g]['simulated']['mean'])} vs {_num(by[g]['target']['mean'])}" for g in goal if g in by]
             lines.append("| " + " | ".join(cells) + " |")
+    by_turn = result.get("strain_by_turn") or {}
+    if by_turn:
+        groups = list(by_turn)
+        bins = [f"{b['turn_deg'][0]:g}-{b['turn_deg'][1]:g}" for b in by_turn[groups[0]]]
+        lines += ["", "## Where the edges are short", "",
+                  "Every edge with a neighbour edge on either side along its grid line, binned by how far the line "
+                  "turns across it (the angle between the edge before and the edge after, degrees). Per cloth: the "
+                  "edges' mean strain in the bin and the share of them shorter than "
+                  f"{-100 * SHORT_STRAIN:g} %; means over the cloths with bootstrap 95% intervals. A cloth that "
+                  "folds within an edge (finer than its grid) shortens the edge where the line turns; one that "
+                  "folds only at its vertices keeps its edge lengths at every turn.", "",
+                  "| turn, deg | " + " | ".join(f"{g}: strain" for g in groups) + " | "
+                  + " | ".join(f"{g}: short" for g in groups) + " |",
+                  "|---|" + "---|" * (2 * len(groups))]
+        for k, label in enumerate(bins):
+            cells = [label] + [_interval(by_turn[g][k]["strain"]) for g in groups]
+            cells += [_num(by_turn[g][k]["short"]["mean"]) for g in groups]
+            lines.append("| " + " | ".join(cells) + " |")
     for name, entry in result["sets"].items():
         lines += ["", f"## {name} ({entry['n']} cloths)", "",
                   "| statistic | simulated | target fit | diff (fit) | p fit | target held | diff (held) | p held |",
@@ -171,14 +192,44 @@ def calibration_figure(result: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
+def strain_turn_figure(result: dict[str, Any]) -> bytes:
+    """Mean edge strain (with its interval) by the turning angle of the grid line, one line per group (PNG
+    bytes)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
+    for g, bins in (result.get("strain_by_turn") or {}).items():
+        centre = np.array([0.5 * (b["turn_deg"][0] + b["turn_deg"][1]) for b in bins])
+        for ax, key, scale in ((axes[0], "strain", 100.0), (axes[1], "short", 100.0)):
+            mean = np.array([np.nan if b[key]["mean"] is None else b[key]["mean"] for b in bins]) * scale
+            lo = np.array([np.nan if b[key]["ci_low"] is None else b[key]["ci_low"] for b in bins]) * scale
+            hi = np.array([np.nan if b[key]["ci_high"] is None else b[key]["ci_high"] for b in bins]) * scale
+            ax.errorbar(centre, mean, yerr=np.abs(np.stack([mean - lo, hi - mean])), marker="o", capsize=3, label=g)
+    axes[0].set_ylabel("mean edge strain, %")
+    axes[1].set_ylabel(f"edges shorter than {-100 * SHORT_STRAIN:g} %, %")
+    for ax in axes:
+        ax.set_xlabel("turn of the grid line across the edge, deg")
+        ax.tick_params(labelsize=8)
+    axes[0].legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def write_calibration_report(out: str | Path, result: dict[str, Any]) -> dict[str, Path]:
-    """Write `calibration.json`, `calibration.md` and `calibration_hist.png` under `out` atomically;
-    returns their paths by kind. Other files in `out` are left alone."""
+    """Write `calibration.json`, `calibration.md`, `calibration_hist.png` and `calibration_strain_turn.png`
+    under `out` atomically; returns their paths by kind. Other files in `out` are left alone."""
     out = Path(out)
     paths = {kind: out / name for kind, name in FILES.items()}
     atomic_write_json(paths["json"], _jsonable(result))
     atomic_write_text(paths["markdown"], calibration_markdown(result))
     atomic_write_bytes(paths["figure"], calibration_figure(result))
+    atomic_write_bytes(paths["strain_figure"], strain_turn_figure(result))
     return paths
 
 

@@ -51,7 +51,8 @@ def register(sub: Any) -> None:
     c.add_argument("sim_dirs", nargs="+", metavar="SIM_DIR",
                    help="a generated tier folder or a folder of tiers (one named set each)")
     c.add_argument("--measured", required=True, help="a meshes folder (docs/measured_meshes.md)")
-    c.add_argument("--out", required=True, help="folder for calibration.md, calibration.json, calibration_hist.png")
+    c.add_argument("--out", required=True, help="folder for calibration.md, calibration.json, calibration_hist.png, "
+                   "calibration_strain_turn.png")
     c.add_argument("--name", action="append", help="name of the set, once per SIM_DIR in order "
                                                    "(default: the folder names)")
     c.add_argument("--seed", type=int, default=0, help="seed of the halves, bootstraps and permutations")
