@@ -20,8 +20,9 @@ profiles:
 generate:
   template: template_square
   cloth_params: null    # or a YAML file of ClothParams fields (then cloth_model: null)
-  cloth_model: blender_fit  # a named cloth model (cloth/params.py CLOTH_MODELS): blender_fit (calibrated towards the
-                            # authors' Blender samples) | symmetric (the model before); null with cloth_params/extension
+  cloth_model: blender_crease  # a named cloth model (cloth/params.py CLOTH_MODELS): blender_crease (calibrated towards
+                               # the authors' Blender samples, edges short where the cloth folds) | blender_fit (the
+                               # same without the crease) | symmetric (the model before); null with cloth_params/extension
   tier_ranges: blender_fit  # named action ranges (cloth/tiers.py TIER_RANGES): blender_fit | paper (the ranges before)
   extension: null       # or an extension.yaml of the gap stage (cloth + gripper slip + sensor calibration),
                         # e.g. reports/gap/extension.yaml; not together with cloth_params

@@ -258,12 +258,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the cloth (default: template_square, 0.3 m x 0.3 m, 21 x 21 vertices)")
     gen.add_argument("--cloth-params", help="YAML file of ClothParams fields (instead of the named cloth model)")
     gen.add_argument("--cloth-model", default=None, metavar="NAME",
-                     help="a named cloth model of cloth/params.py CLOTH_MODELS (default: blender_fit, calibrated "
+                     help="a named cloth model of cloth/params.py CLOTH_MODELS (default: blender_crease, calibrated "
                           "towards the authors' Blender samples, unless --cloth-params or --extension is given; "
-                          "symmetric: the ClothParams defaults, the model of every set made before the calibration)")
+                          "blender_fit: the same without its edges' crease; symmetric: the ClothParams defaults, the "
+                          "model of every set made before the calibration)")
     gen.add_argument("--tier-ranges", default="blender_fit", metavar="NAME",
                      help="named action ranges of cloth/tiers.py TIER_RANGES (default: blender_fit, fitted beside "
-                          "the blender_fit cloth model; paper: our first reading of the paper's Sec. III-A)")
+                          "the blender_fit cloth model, also that of blender_crease; paper: our first reading of the "
+                          "paper's Sec. III-A)")
     gen.add_argument("--extension", help="extension.yaml of `trtm-bench gap`: its cloth parameters, gripper slip "
                                          "and sensor calibration (instead of --cloth-params)")
     gen.add_argument("--device", default="cpu", help="simulator device: cpu (the kernel) or cuda (default: cpu)")
@@ -386,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     b_gen.add_argument("--no-profile-batches", action="store_true",
                        help="project every profile from --batch, without measuring larger profile batches at their own")
     b_gen.add_argument("--cloth-model", default=None, metavar="NAME",
-                       help="named cloth model measured (default: generate's, blender_fit)")
+                       help="named cloth model measured (default: generate's, blender_crease)")
     b_gen.add_argument("--tier-ranges", default=None, metavar="NAME",
                        help="named tier ranges measured (default: generate's, blender_fit)")
     b_gen.add_argument("--baseline", default="symmetric:paper", metavar="MODEL:RANGES",

@@ -51,7 +51,7 @@ def test_bench_generate_projects_profiles(tmp_path, monkeypatch):
     assert report["projected_hours"]["smoke"] == 3 * 4 / report["samples_per_s_all_tiers"] / 3600
     assert "profile paper at its batch 3" in format_table(report)
     # the default model measured beside the model before the calibration, same seeds, same run
-    assert report["model"] == {"cloth": "blender_fit", "ranges": "blender_fit"}
+    assert report["model"] == {"cloth": "blender_crease", "ranges": "blender_fit"}
     for r in report["tiers"].values():
         assert r["cost_ratio"] == r["baseline_samples_per_s"] / r["samples_per_s"] > 0
     assert report["baseline"]["cloth"] == "symmetric" and "cost per sample against the baseline" in format_table(report)

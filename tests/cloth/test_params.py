@@ -33,6 +33,12 @@ def test_named_cloth_models_and_the_generation_model():
     assert cloth_model("symmetric") == ClothParams()
     assert generation_model(cloth_model="blender_fit")["params"] == CLOTH_MODELS["blender_fit"]
     assert CLOTH_MODELS["blender_fit"].rest_scale < 1
+    # the default: blender_fit with its edges' crease, the model before still selectable by name
+    from trtm_bench.cloth.params import DEFAULT_CLOTH_MODEL
+
+    assert DEFAULT_CLOTH_MODEL == "blender_crease"
+    assert CLOTH_MODELS["blender_crease"] == CLOTH_MODELS["blender_fit"].replace(crease=CLOTH_MODELS["blender_crease"].crease)
+    assert CLOTH_MODELS["blender_crease"].crease > 0 and CLOTH_MODELS["blender_fit"].crease == 0
     with pytest.raises(InputError, match="cloth model 'nylon'"):
         cloth_model("nylon")
     with pytest.raises(InputError, match="give one"):

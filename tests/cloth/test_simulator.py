@@ -388,3 +388,26 @@ def test_rest_scale_gives_a_smaller_cloth_at_rest(small_square, backend):
     assert np.allclose(edge_strain(r.vertices, small_square), -0.04, atol=1e-5)
     with pytest.raises(ValueError, match="rest_scale"):
         ClothParams(rest_scale=0.2)
+
+
+@pytest.mark.parametrize("backend", ["kernel", "torch"])
+def test_crease_shortens_the_edges_where_the_cloth_folds(small_square, backend):
+    # A diagonal half fold of a soft cloth: the grid lines turn sharply at the crease. Without crease the edges keep
+    # their length at every turn; with crease 1 the edges at the sharp turns rest at the chord of a
+    # strip bent through the turn, and the straight ones keep their length.
+    from trtm_bench.gap.calibration import line_strain_and_turn
+
+    ep = fold_episode(small_square, move_s=0.6, settle_s=0.6)
+    by = {}
+    for crease in (0.0, 1.0):
+        params = ClothParams(crease=crease, bend_rigidity_warp=4e-6, bend_rigidity_weft=4e-6)  # the fold stays
+        sim = ClothSimulator(small_square, params, backend=backend)
+        r = sim.run(ep.initial_vertices[None], ep.trajectory)
+        assert r.ok.all() and count_crossings(r.vertices[0], small_square.faces) == 0
+        strain, turn = line_strain_and_turn(r.vertices, small_square)
+        by[crease] = (float(strain[turn > 90].mean()), float(strain[turn < 10].mean()), int((turn > 90).sum()))
+    assert by[0.0][2] > 0 and by[1.0][2] > 0, by
+    assert by[0.0][0] > -0.02 and by[1.0][0] < -0.06, by
+    assert abs(by[1.0][1]) < 0.01 and abs(by[0.0][1]) < 0.01, by
+    with pytest.raises(ValueError, match="crease"):
+        ClothParams(crease=2.5)

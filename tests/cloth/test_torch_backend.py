@@ -6,18 +6,20 @@ import torch
 
 from trtm_bench.bench.episodes import drop_episode, fold_episode
 from trtm_bench.cloth.health import count_crossings
-from trtm_bench.cloth.params import StepParams
+from trtm_bench.cloth.params import ClothParams, StepParams
 from trtm_bench.cloth.simulator import ClothSimulator
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_torch_path_matches_kernel_without_contact(small_square, device):
+@pytest.mark.parametrize("crease", [0.0, 1.0])
+def test_torch_path_matches_kernel_without_contact(small_square, device, crease):
     step = StepParams(self_collision=False)
+    params = ClothParams(crease=crease)
     ep = drop_episode(small_square, height=0.2, hold_s=0.2, settle_s=0.2)
-    kernel = ClothSimulator(small_square, step=step).run(ep.initial_vertices[None], ep.trajectory)
-    sliced = ClothSimulator(small_square, step=step, device=device, backend="torch").run(
+    kernel = ClothSimulator(small_square, params, step=step).run(ep.initial_vertices[None], ep.trajectory)
+    sliced = ClothSimulator(small_square, params, step=step, device=device, backend="torch").run(
         ep.initial_vertices[None], ep.trajectory)
     # The kernel's lanes are float32; the torch path is float64 on the CPU and float32 on CUDA, where the
     # two round differently: the same solver to float32's precision over a 0.6 s drop (7.5e-5 m seen on the CPU).

@@ -383,6 +383,67 @@ def _spring_lanes(x, inv_w, i, j, rest, alpha_t, alpha_c, n_l):
 
 
 @njit(inline="always", error_model="numpy")
+def _spring_rest_lanes(x, inv_w, i, j, rest, alpha_t, alpha_c, n_l):
+    # `_spring_lanes` with a rest length per lane (`rest[l]`).
+    for l in range(n_l):
+        dx0 = x[i, 0, l] - x[j, 0, l]
+        dx1 = x[i, 1, l] - x[j, 1, l]
+        dx2 = x[i, 2, l] - x[j, 2, l]
+        length = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
+        wsum = inv_w[i, l] + inv_w[j, l]
+        skip = length < _EPS_LENGTH or wsum == _ZERO
+        r = rest[l]
+        alpha = alpha_c if length < r else alpha_t
+        lam = -(length - r) / (wsum + alpha)
+        s = lam / (_ONE if skip else length)
+        if skip:
+            s = _ZERO
+        _move_pair(x, inv_w, i, j, l, s, dx0, dx1, dx2)
+
+
+@njit(inline="always", error_model="numpy")
+def _crease_factor(x, a, i, j, b, crease, l):
+    # 1 - crease (1 - sinc(theta / 2)), theta the angle between edges a->i and j->b (in float64).
+    u0 = float(x[i, 0, l]) - float(x[a, 0, l]); u1 = float(x[i, 1, l]) - float(x[a, 1, l])
+    u2 = float(x[i, 2, l]) - float(x[a, 2, l])
+    v0 = float(x[b, 0, l]) - float(x[j, 0, l]); v1 = float(x[b, 1, l]) - float(x[j, 1, l])
+    v2 = float(x[b, 2, l]) - float(x[j, 2, l])
+    nn = math.sqrt((u0 * u0 + u1 * u1 + u2 * u2) * (v0 * v0 + v1 * v1 + v2 * v2))
+    if not nn > 1e-24:
+        return 1.0
+    c = (u0 * v0 + u1 * v1 + u2 * v2) / nn
+    half = 0.5 * math.acos(min(1.0, max(-1.0, c)))
+    sinc = 1.0 if half < 1e-8 else math.sin(half) / half
+    return 1.0 - crease * (1.0 - sinc)
+
+
+@njit(error_model="numpy")
+def _crease_rest(x, layers, rows, cols, dx, dy, crease, rest_r, rest_c):
+    """Rest length of every structural edge this frame (`ClothParams.crease`): `rest_r[i, l]` of the
+    edge i -> i + 1 along its row, `rest_c[i, l]` of i -> i + cols along its column. An edge with a
+    neighbour edge on either side rests at the chord of a strip turned by its grid line's turn across
+    it; one at the end of a line keeps its length."""
+    n_l = x.shape[2]
+    n_grid = rows * cols
+    for lay in range(layers):
+        base = lay * n_grid
+        for r in range(rows):
+            for c in range(cols - 1):
+                i = base + r * cols + c
+                inner = c >= 1 and c + 2 < cols
+                for l in range(n_l):
+                    f = _crease_factor(x, i - 1, i, i + 1, i + 2, crease, l) if inner else 1.0
+                    rest_r[i, l] = np.float32(dx * f)
+        for r in range(rows - 1):
+            for c in range(cols):
+                i = base + r * cols + c
+                inner = r >= 1 and r + 2 < rows
+                for l in range(n_l):
+                    f = _crease_factor(x, i - cols, i, i + cols, i + 2 * cols, crease, l) if inner else 1.0
+                    rest_c[i, l] = np.float32(dy * f)
+
+
+@njit(inline="always", error_model="numpy")
 def _bend_lanes(x, inv_w, a, b, c, alpha_t, n_l):
     # Vector constraint C = x_a - 2 x_b + x_c (zero on a flat, evenly spaced rest grid).
     for l in range(n_l):
@@ -419,7 +480,9 @@ def _min_distance_lanes(x, inv_w, i, j, dmin, n_l):
 
 @njit(error_model="numpy")
 def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
-                       a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap):
+                       a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, stitches, a_stitch, gap, fold_gap,
+                       creased, rest_r, rest_c):
+    # creased: the structural springs rest at `rest_r` / `rest_c` (`_crease_rest`), else at dx / dy.
     n_l = x.shape[2]
     n_grid = rows * cols
     for lay in range(layers):
@@ -429,12 +492,18 @@ def _solve_constraints(x, inv_w, layers, rows, cols, dx, dy, dd,
             for r in range(rows):
                 for c in range(colour, cols - 1, 2):
                     i = base + r * cols + c
-                    _spring_lanes(x, inv_w, i, i + 1, dx, a_stretch, a_compress, n_l)
+                    if creased:
+                        _spring_rest_lanes(x, inv_w, i, i + 1, rest_r[i], a_stretch, a_compress, n_l)
+                    else:
+                        _spring_lanes(x, inv_w, i, i + 1, dx, a_stretch, a_compress, n_l)
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
                 for c in range(cols):
                     i = base + r * cols + c
-                    _spring_lanes(x, inv_w, i, i + cols, dy, a_stretch, a_compress, n_l)
+                    if creased:
+                        _spring_rest_lanes(x, inv_w, i, i + cols, rest_c[i], a_stretch, a_compress, n_l)
+                    else:
+                        _spring_lanes(x, inv_w, i, i + cols, dy, a_stretch, a_compress, n_l)
         # Shear springs, both diagonals (two colours each, by row parity).
         for colour in range(2):
             for r in range(colour, rows - 1, 2):
@@ -685,7 +754,7 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                grip_pos, grip_active, grip_verts, prog_len, settle_frames,
                frame_dt, substeps, a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
-               table_z, self_collision, settle_dist, settle_window, strain_limit,
+               table_z, self_collision, settle_dist, settle_window, strain_limit, crease,
                out_frames, out_status, out_contacts, out_builds, profile, cycles):
     """Simulate the cloths `members` of the batch, `n_l` at a time in lanes; a lane whose cloth has
     finished takes the next one, so lanes stay busy while cloths end at different frames.
@@ -730,6 +799,10 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
     vel_tmp = np.zeros((n_v, 3, n_l), dtype=np.float32)
     normals = np.zeros((n_v, 3, n_l), dtype=np.float32)
     inv_w = np.zeros((n_v, n_l), dtype=np.float32)
+    # Structural rest lengths of the frame (`crease` > 0 only), from its first substep's prediction.
+    creased = crease > 0.0
+    rest_r = np.zeros((n_v if creased else 1, n_l), dtype=np.float32)
+    rest_c = np.zeros((n_v if creased else 1, n_l), dtype=np.float32)
     lra_limit = np.full((n_g, n_v, n_l), np.inf, dtype=np.float32)
     anchor = np.zeros((n_g, 3, n_l), dtype=np.float32)
     offsets = np.zeros((n_l, n_g, n_k, 3))
@@ -890,8 +963,11 @@ def _run_group(members, n_l, x_all, v_all, inv_mass, rest, layers, rows, cols, d
                                     x[vi, d, l] = p + offsets[l, g, k, d]
             if profile:
                 lap = _lap(cycles, 4, lap)
+            if creased and s == 0:
+                # once a frame: the turns move little within one
+                _crease_rest(x, layers, rows, cols, dx, dy, crease, rest_r, rest_c)
             _solve_constraints(x, inv_w, layers, rows, cols, dx32, dy32, dd32, a_stretch32, a_compress32, a_shear32,
-                               a_bend_w32, a_bend_f32, stitches, a_stitch32, gap32, thickness32)
+                               a_bend_w32, a_bend_f32, stitches, a_stitch32, gap32, thickness32, creased, rest_r, rest_c)
             if profile:
                 lap = _lap(cycles, 3, lap)
             for g in range(n_g):
@@ -1008,7 +1084,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
               grip_pos, grip_active, grip_verts, prog_len, settle_frames,
               frame_dt, substeps, k_stretch, k_compress, k_shear, k_bend_w, k_bend_f, k_stitch, gap,
               damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
-              table_z, self_collision, settle_dist, settle_window, strain_limit,
+              table_z, self_collision, settle_dist, settle_window, strain_limit, crease,
               n_groups, lanes, out_frames, out_status, out_contacts, out_builds, profile, cycles):
     """Simulate every cloth of the batch through its gripper programme, in place.
 
@@ -1040,7 +1116,7 @@ def run_batch(x_all, v_all, inv_mass, rest, layers, rows, cols, dx, dy,
                    faces, vert_tris, stitches, seam_vertex, grip_pos, grip_active, grip_verts, prog_len,
                    settle_frames, frame_dt, substeps, a_stretch, a_compress, a_shear, a_bend_w, a_bend_f, a_stitch, gap,
                    damping, internal_damping, drag_factor, gravity, thickness, margin, friction, self_friction,
-                   table_z, self_collision, settle_dist, settle_window, strain_limit,
+                   table_z, self_collision, settle_dist, settle_window, strain_limit, float(crease),
                    out_frames, out_status, out_contacts, out_builds, profile, cycles[grp])
 
     if n_groups <= 1:

@@ -56,6 +56,13 @@ class ClothParams:
             its springs' rest lengths and its flat start are the template's scaled by this in the
             plane, its mass is the template's. 1 is the template's size; below 1 a cloth whose weave
             is drawn in, as the authors' Blender cloth is (its flattest samples' edges are ~3 % short).
+        crease: how far a structural edge's rest length follows the chord of a cloth strip folded
+            within it (dimensionless, in [0, 2]). Where the grid line turns by theta across an edge
+            (the angle between the edge before and the edge after), the edge rests at
+            L * (1 - crease * (1 - sinc(theta / 2))), sinc(u) = sin(u) / u; an edge at either end of
+            a grid line keeps L. 0 keeps every edge at L at any turn (a cloth folding only at its
+            vertices); 1 is the chord of a strip bent evenly through theta. The authors' Blender meshes
+            shorten where their grid lines turn (`gap.calibration.strain_by_turn`).
         thickness: cloth thickness, m; layers keep this distance and the mid-surface rests at
             thickness / 2 above the table.
         friction: Coulomb friction coefficient cloth-table.
@@ -74,6 +81,7 @@ class ClothParams:
     internal_damping: float = 20.0
     air_drag: float = 1.0
     rest_scale: float = 1.0
+    crease: float = 0.0
     thickness: float = 0.005
     friction: float = 0.6
     self_friction: float = 0.4
@@ -94,6 +102,8 @@ class ClothParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"ClothParams.{name}: expected >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.crease <= 2.0:
+            raise ValueError(f"ClothParams.crease: expected a factor in [0, 2], got {self.crease!r}")
         if not 0.5 <= self.rest_scale <= 1.5:
             raise ValueError(f"ClothParams.rest_scale: expected a fraction of the template's size in [0.5, 1.5], "
                              f"got {self.rest_scale!r}")
@@ -137,13 +147,18 @@ class ClothParams:
 #   bending x0.1, table friction 1.0, thickness 6 mm (with the blender_fit action ranges of
 #   `cloth.tiers.TIER_RANGES`). It brings coverage, heights, layers and bending towards theirs, not
 #   their spread of edge lengths (their 10th percentile is 22 % short, ours 4.5 %).
+# blender_crease: blender_fit whose structural edges rest at the chord of a strip folded within them
+#   (`ClothParams.crease`): where their grid lines turn by more than 90 degrees the Blender meshes' edges
+#   are 13 % short (4 % where the lines run straight on), blender_fit's 4 % at every turn
+#   (`gap.calibration.strain_by_turn`, reports/calibration/). The crease was chosen on the fit half.
 CLOTH_MODELS: dict[str, ClothParams] = {
     "symmetric": ClothParams(),
     "blender_fit": ClothParams(bend_rigidity_warp=4.0e-6, bend_rigidity_weft=4.0e-6, friction=1.0, rest_scale=0.957,
                                thickness=0.006),
 }
+CLOTH_MODELS["blender_crease"] = CLOTH_MODELS["blender_fit"].replace(crease=0.75)
 # What `trtm-bench generate` and the pipeline simulate unless told otherwise.
-DEFAULT_CLOTH_MODEL = "blender_fit"
+DEFAULT_CLOTH_MODEL = "blender_crease"
 
 
 def cloth_model(name: str) -> ClothParams:

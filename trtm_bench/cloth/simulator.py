@@ -199,7 +199,7 @@ class ClothSimulator:
             k["stitch"], t.layer_gap,
             p.damping, p.internal_damping, 0.5 * AIR_DENSITY_KG_M3 * p.air_drag / p.areal_density, p.gravity,
             p.thickness, s.collision_margin, p.friction, p.self_friction, p.table_height,
-            bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit,
+            bool(s.self_collision), self.settle_dist, self.settle_window, self.strain_limit, p.crease,
             n_groups, self.lanes, frames, status, contacts, builds, self.profile, cycles)
         if self.profile:
             self.cycles += cycles.sum(axis=0)

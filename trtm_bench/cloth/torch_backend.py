@@ -26,6 +26,7 @@ def _distance(a, b, wa, wb, rest, alpha, alpha_c=None):
     ok = (length > 1e-12) & (wsum > 0)
     if alpha_c is not None and alpha_c != alpha:
         alpha = torch.where(length < rest, torch.full_like(length, alpha_c), torch.full_like(length, alpha))
+    # rest: a length, or a tensor of lengths shaped like `length`
     s = torch.where(ok, -(length - rest) / (wsum + alpha) / length.clamp_min(1e-12), torch.zeros_like(length))
     a.add_(wa * s * d)
     b.sub_(wb * s * d)
@@ -49,19 +50,48 @@ def _min_distance(a, b, wa, wb, dmin):
     b.sub_(wb * s * d)
 
 
-def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap=0.0, a_compress=None):
-    """One Gauss-Seidel sweep over every spring colour, in the kernel's order, in place.
+def _crease_factor(u, v, crease):
+    # 1 - crease (1 - sinc(theta / 2)), theta the angle between the edge vectors u and v (`[..., 3]`).
+    nn = torch.sqrt((u * u).sum(-1, keepdim=True) * (v * v).sum(-1, keepdim=True))
+    c = torch.where(nn > 1e-24, (u * v).sum(-1, keepdim=True) / nn.clamp_min(1e-24), torch.ones_like(nn))
+    half = 0.5 * torch.arccos(c.clamp(-1.0, 1.0))
+    sinc = torch.where(half < 1e-8, torch.ones_like(half), torch.sin(half) / half.clamp_min(1e-8))
+    return 1.0 - crease * (1.0 - sinc)
+
+
+def crease_rest(x, dx, dy, crease):
+    """Rest lengths of the structural edges this frame (`ClothParams.crease`, as the kernel's
+    `_crease_rest`, from the frame's first substep): along rows `[B, L, R, C - 1, 1]`, along columns
+    `[B, L, R - 1, C, 1]`.
+
+    Shapes: x `[B, L, R, C, 3]`.
+    """
+    rests = []
+    for g, rest in ((x, dx), (x.transpose(2, 3), dy)):
+        e = g[..., 1:, :] - g[..., :-1, :]
+        f = torch.ones_like(e[..., :1])
+        f[..., 1:-1, :] = _crease_factor(e[..., :-2, :], e[..., 2:, :], crease)
+        rests.append(rest * f)
+    return rests[0], rests[1].transpose(2, 3)
+
+
+def solve_springs(x, w, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, fold_gap=0.0, a_compress=None, rests=None):
+    """One Gauss-Seidel sweep over every spring colour, in the kernel's order, in place. `rests`: the
+    structural rest lengths of `crease_rest` (None: dx and dy).
 
     Shapes: x `[B, L, R, C, 3]`, w `[B, L, R, C, 1]` inverse masses.
     """
     R, C = x.shape[2], x.shape[3]
     dd = math.hypot(dx, dy)
+    rest_r, rest_c = rests if rests is not None else (None, None)
     for colour in range(2):
+        rest = dx if rest_r is None else rest_r[:, :, :, colour::2]
         _distance(x[:, :, :, colour:C - 1:2], x[:, :, :, colour + 1:C:2],
-                  w[:, :, :, colour:C - 1:2], w[:, :, :, colour + 1:C:2], dx, a_stretch, a_compress)
+                  w[:, :, :, colour:C - 1:2], w[:, :, :, colour + 1:C:2], rest, a_stretch, a_compress)
     for colour in range(2):
+        rest = dy if rest_c is None else rest_c[:, :, colour::2]
         _distance(x[:, :, colour:R - 1:2], x[:, :, colour + 1:R:2],
-                  w[:, :, colour:R - 1:2], w[:, :, colour + 1:R:2], dy, a_stretch, a_compress)
+                  w[:, :, colour:R - 1:2], w[:, :, colour + 1:R:2], rest, a_stretch, a_compress)
     for colour in range(2):
         _distance(x[:, :, colour:R - 1:2, 0:C - 1], x[:, :, colour + 1:R:2, 1:C],
                   w[:, :, colour:R - 1:2, 0:C - 1], w[:, :, colour + 1:R:2, 1:C], dd, a_shear)
@@ -252,7 +282,9 @@ def run_torch(sim, x_np: np.ndarray, v_np: np.ndarray, traj):
                         x[bidx, vi] = torch.where(mm[:, None], tgt[:, g, kk], x[bidx, vi])
             xg = x.view(B, L, R, C, 3)
             wg = w.view(B, L, R, C, 1)
-            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, p.thickness, a_compress)
+            if s == 0:
+                rests = crease_rest(xg, dx, dy, p.crease) if p.crease > 0 else None
+            solve_springs(xg, wg, dx, dy, a_stretch, a_shear, a_bend_w, a_bend_f, p.thickness, a_compress, rests)
             if stitches.shape[0]:
                 i0, i1 = stitches[:, 0], stitches[:, 1]
                 a, b = x[:, i0], x[:, i1]

@@ -165,13 +165,14 @@ What this says about our set against theirs:
   the `cpu`-profile model's mean vertex error is 10.9 mm on our test split and 17.9 mm on them (README).
 
 The table above is the model every set before the calibration used (`--cloth-model symmetric
---tier-ranges paper`). The default now is the calibrated model: the cloth model `blender_fit` with the
+--tier-ranges paper`). The default now is the calibrated model: the cloth model `blender_crease` with the
 tier ranges `blender_fit` (params `generate.cloth_model`, `generate.tier_ranges`; levers and values
 chosen on one seeded half of the Blender samples). Against the other half, on 32 seeds a tier: coverage
-0.443 (before 0.674, theirs 0.421), top 54.7 mm (33.1, 53.3), mean height 14.6 mm (7.3, 13.4), most
-layers 4.04 (2.57, 4.37); its median edge is 4.2 % short like theirs, but not their spread of short
-edges (10th percentile -4.6 % against -22.5 %), so the energy test of all statistics still rejects
-(`reports/calibration/models/`, README "Calibration").
+0.457 (before 0.674, theirs 0.421), top 48.1 mm (33.1, 53.3), mean height 12.8 mm (7.3, 13.4), most
+layers 4.25 (2.57, 4.37). Its edges shorten where the cloth folds, as theirs do (13 % where a grid line
+turns by more than 90 degrees), and the test of the shape statistics without the edge strains no longer
+rejects at 0.01 (p = 0.015); with them it still does: their outer ring of edges is a quarter short in
+every sample, and their edges never stretch (`reports/calibration/models/`, docs/results.md).
 """
 
 _CITATION = f"""## Citation
