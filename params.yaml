@@ -1,6 +1,6 @@
 # One knob chooses the scale of the whole pipeline; each stage reads its own section plus `base`.
 base:
-  profile: smoke        # smoke: ~6 min on 2 cores from a fresh clone | cpu: an evening on 2 cores | paper: 120k, GPU
+  profile: smoke        # smoke: ~8 min on 2 cores from a fresh clone | cpu: an evening on 2 cores | paper: 120k, GPU
   seed: 0
 
 profiles:

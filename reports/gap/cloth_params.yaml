@@ -11,6 +11,7 @@ cloth:
   internal_damping: 20.0
   air_drag: 1.0
   rest_scale: 1.0
+  crease: 0.0
   thickness: 0.005
   friction: 0.6
   self_friction: 0.4
