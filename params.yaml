@@ -94,6 +94,7 @@ manip:
   querying_groups: {smoke: [0, 2, 4, 10, 12, 14, 20, 22, 24]}
   # the trials' cloth (crumpling and manipulation): still the model before the calibration, as are the querying
   # list and the baselines it is compared with; blender_fit / blender_fit run the trials on the calibrated cloth
+  # (blender_crease, generate's default, is worse to flatten by flinging: docs/results.md, Manipulation)
   cloth_model: symmetric
   tier_ranges: paper
   # the rollout extension of ours (policy "rollout"): the list's first `candidates` pairs flipped in the
