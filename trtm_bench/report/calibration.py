@@ -203,10 +203,9 @@ def strain_turn_figure(result: dict[str, Any]) -> bytes:
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
     for g, bins in (result.get("strain_by_turn") or {}).items():
         centre = np.array([0.5 * (b["turn_deg"][0] + b["turn_deg"][1]) for b in bins])
-        for ax, key, scale in ((axes[0], "strain", 100.0), (axes[1], "short", 100.0)):
-            mean = np.array([np.nan if b[key]["mean"] is None else b[key]["mean"] for b in bins]) * scale
-            lo = np.array([np.nan if b[key]["ci_low"] is None else b[key]["ci_low"] for b in bins]) * scale
-            hi = np.array([np.nan if b[key]["ci_high"] is None else b[key]["ci_high"] for b in bins]) * scale
+        for ax, key in ((axes[0], "strain"), (axes[1], "short")):  # both in per cent
+            mean, lo, hi = (100.0 * np.array([np.nan if b[key][f] is None else b[key][f] for b in bins])
+                            for f in ("mean", "ci_low", "ci_high"))
             ax.errorbar(centre, mean, yerr=np.abs(np.stack([mean - lo, hi - mean])), marker="o", capsize=3, label=g)
     axes[0].set_ylabel("mean edge strain, %")
     axes[1].set_ylabel(f"edges shorter than {-100 * SHORT_STRAIN:g} %, %")
